@@ -10,15 +10,19 @@ exit code (STYLE 10): VERIFIED → 0, NOT VERIFIED → 1, UNKNOWN (bad input) �
 
 from __future__ import annotations
 
+import gc
 import hashlib
 import json
+from contextlib import contextmanager
 from dataclasses import dataclass, field
+from itertools import chain
 from fractions import Fraction
 from functools import lru_cache
 from math import gcd, lcm
+from operator import mul
 from pathlib import Path
 
-from .bounds import BoundsMixin, Failed
+from .errors import Failed
 from .statewin import NAMES as STATEWIN_NAMES
 from .statewin import StateWinMixin
 
@@ -111,7 +115,8 @@ def value(text: str):
 def check_files(model_path, cert_path, constants: str | None = None) -> Report:
     """Check the certificate at ``cert_path`` against the model file at ``model_path``."""
     try:
-        cert = json.loads(Path(cert_path).read_text())
+        with _no_gc():
+            cert = json.loads(Path(cert_path).read_text())
     except (OSError, UnicodeDecodeError, ValueError) as e:
         return Report(error=f"cannot read certificate {cert_path}: {e}")
     try:
@@ -144,11 +149,31 @@ def check(cert, model_bytes: bytes, build, given_constants: dict | None = None) 
     err = validate(cert)
     if err:
         return Report(error=err)
-    c = _Checker(cert, model_bytes, build, given_constants or {})
-    return c.run()
+    with _no_gc():
+        bounds = "subsolution" in cert or "fsc" in cert
+        cls = _bounds_checker() if bounds else _PaperChecker
+        return cls(cert, model_bytes, build, given_constants or {}).run()
 
 
-class _Checker(BoundsMixin, StateWinMixin):
+@contextmanager
+def _no_gc():
+    """Pause the cyclic garbage collector: reading and checking make no reference cycles,
+    and with a large certificate in memory each collection would re-scan all of it
+    (≈ 20–30 % of the time on a 10 MB DAG). Memory is freed by reference counting."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
+class _PaperChecker(StateWinMixin):
+    """The obligations of the paper's evidence (supports, chain, DAGs, claim)."""
+
+    FAILED: tuple[type[Exception], ...] = (Failed,)
+
     def __init__(self, cert, model_bytes, build, given):
         self.cert, self.model_bytes, self.build, self.given = cert, model_bytes, build, given
         self.report = Report()
@@ -180,7 +205,7 @@ class _Checker(BoundsMixin, StateWinMixin):
             try:
                 getattr(self, "ob_" + name.replace("-", "_"))()
                 self.report.obligations.append((name, "ok", ""))
-            except Failed as e:
+            except self.FAILED as e:
                 self.report.obligations.append((name, "FAILED", str(e)))
                 failed = True
             except BadInput as e:
@@ -286,11 +311,14 @@ class _Checker(BoundsMixin, StateWinMixin):
             if len(dag["roots"]) != len(self.problem.initial_beliefs):
                 raise Failed(f"{name}: {len(dag['roots'])} roots for "
                              f"{len(self.problem.initial_beliefs)} initial beliefs")
+            # (belief states are checked against the table when the nodes are read)
             for i, nd in enumerate(dag["nodes"]):
-                within([j for j, _ in nd["belief"]], ns, f"{name} node #{i}")
-                kids = nd.get("succ", [])
-                kids = [c for cs in kids.values() for c in cs] if isinstance(kids, dict) else kids
-                within(kids, nn, f"{name} node #{i}")
+                kids = nd.get("succ", ())
+                if kids and max(chain.from_iterable(kids.values()) if isinstance(kids, dict)
+                                else kids, default=0) >= nn:
+                    kids = [c for cs in kids.values() for c in cs] if isinstance(kids, dict) \
+                        else kids
+                    within(kids, nn, f"{name} node #{i}")
 
     def ob_initial(self):
         """The initial supports are those of the initial beliefs split by observation."""
@@ -508,32 +536,109 @@ class _Checker(BoundsMixin, StateWinMixin):
                      for row in p.cost]
         self.dpow = [1]
         self.updates: dict = {}
+        self.jof = {s: j for j, s in enumerate(self.st)}  # model state -> state-table index
+        self.plans: dict = {}
+        self.expanded: dict = {}
+        self.in_t: dict = {}
+        self.steps: dict = {}
 
     def _nodes(self, name: str):
-        """Read the nodes of DAG ``name``: canonical beliefs with winning supports."""
+        """Read the nodes of DAG ``name``: canonical beliefs with winning supports.
+
+        A belief is kept as its flat key ``(j0, w0, j1, w1, …)`` in state-table indices
+        (ascending, weights coprime: equal beliefs have equal keys). Return the DAG, the
+        keys, the support of each node and its weight sum Σw.
+        """
         dag = self.cert[name]
         self.closed = dag["horizon"] is None
-        ws, sups, keys = [], [], []
+        ns, st = len(self.st), self.st
+        keys, sups, tots, steps = [], [], [], []
+        by_js: dict[tuple, int] = {}  # state indices -> support (few supports, many nodes)
         for i, nd in enumerate(dag["nodes"]):
-            js = [j for j, _ in nd["belief"]]
-            w = {self.st[j]: k for j, k in nd["belief"]}
-            if js != sorted(set(js)) or gcd(*w.values()) != 1:
+            key = tuple(chain.from_iterable(nd["belief"]))
+            js = key[0::2]
+            u = by_js.get(js)
+            if u is None:
+                if any(a >= b for a, b in zip(js, js[1:])) or js[-1] >= ns:
+                    raise Failed(f"{name} node #{i}: belief not canonical")
+                u = self.sid.get(frozenset(st[j] for j in js))
+                if u is None or not self.win[u]:
+                    raise Failed(f"{name} node #{i}: its support is not a listed winning "
+                                 "support")
+                by_js[js] = u
+            ws = key[1::2]
+            if gcd(*ws) != 1:
                 raise Failed(f"{name} node #{i}: belief not canonical")
-            u = self.sid.get(frozenset(w))
-            if u is None or not self.win[u]:
-                raise Failed(f"{name} node #{i}: its support is not a listed winning support")
-            ws.append(w)
+            keys.append(key)
             sups.append(u)
-            keys.append(tuple(sorted(w.items())))
-        self.in_t = getattr(self, "in_t", {})
+            tots.append(sum(ws))
+            steps.append(nd.get("steps"))
+        self.steps[name] = steps
         self.in_t[name] = [self.sup[u] <= self.target for u in sups]
-        want = [_canon(dict(b)) for _, b in self.problem.initial_beliefs]
+        want = []
+        for _, b in self.problem.initial_beliefs:
+            pairs = _canon(dict(b))
+            if any(s not in self.jof for s, _ in pairs):
+                raise Failed(f"{name}: an initial state is not in the state table")
+            want.append(tuple(chain.from_iterable(sorted((self.jof[s], k) for s, k in pairs))))
         if [keys[r] for r in dag["roots"]] != want:
             raise Failed(f"{name}: root beliefs differ from the initial beliefs")
         if not self.closed and any(dag["nodes"][r].get("steps", dag["horizon"]) != dag["horizon"]
                                    for r in dag["roots"]):
             raise Failed(f"{name}: a root does not have `horizon` steps left")
-        return dag, ws, sups, keys
+        return dag, keys, sups, tots
+
+    def _pairs(self, key: tuple):
+        """Return the (model state, weight) pairs of a flat belief key."""
+        return zip([self.st[j] for j in key[0::2]], key[1::2])
+
+    def _plan(self, js: tuple, a: int):
+        """Return the update plan of the states ``js`` (state-table indices) under ``a``.
+
+        ``(costs, groups)``: costs[i] = C(js[i], a); one group per observation z that can
+        follow, ``(ts, rows)``: its successor states (state-table indices, ascending) and
+        for each the row of P(js[i], a, t) over i, so u(t) = Σ_i w[i]·row[i]. Cached per
+        (support, action).
+        """
+        plan = self.plans.get((js, a))
+        if plan is None:
+            obs, st, into = self.problem.obs, self.st, {}
+            for i, j in enumerate(js):
+                for t, pr in self.pint[st[j]][a]:
+                    into.setdefault(t, [0] * len(js))[i] += pr
+            groups: dict[int, list] = {}
+            for t, row in into.items():
+                if t not in self.jof:
+                    raise Failed(f"a belief update under [{self.problem.actions[a]}] reaches "
+                                 f"({self.sname(t)}), which is not in the state table")
+                groups.setdefault(obs[t], []).append((self.jof[t], tuple(row)))
+            plan = (tuple(self.cint[st[j]][a] for j in js),
+                    tuple((tuple(j for j, _ in g), tuple(r for _, r in g))
+                          for g in (sorted(g) for g in groups.values())))
+            self.plans[(js, a)] = plan
+        return plan
+
+    def _expand(self, key: tuple, a: int) -> tuple[int, dict[tuple, tuple[int, int]]]:
+        """Return (C(w,a), {child key: (g_z, Σ_{t∈z} u(t))}) for the belief w = key under a.
+
+        u(t) = Σ_s w(s)·P(s,a,t), split by observation z; the child is u|z / g_z with
+        g_z = gcd(u|z) (paper §4.3, belief update; P(z|b,a) = Σ_{t∈z} u(t) / (D·Σw));
+        C(w,a) = Σ_s w(s)·C(s,a). Cached per (belief, action): each distinct belief is
+        expanded once, however many nodes (steps left) carry it.
+        """
+        got = self.expanded.get((key, a))
+        if got is None:
+            costs, groups = self._plan(key[0::2], a)
+            ws = key[1::2]
+            want = {}
+            for ts, rows in groups:
+                vals = [sum(map(mul, ws, row)) for row in rows]
+                g = gcd(*vals)
+                if g != 1:
+                    vals = [v // g for v in vals]
+                want[tuple(chain.from_iterable(zip(ts, vals)))] = (g, g * sum(vals))
+            got = self.expanded[(key, a)] = (sum(map(mul, ws, costs)), want)
+        return got
 
     def _leaf(self, name, i, nd, u) -> bool:
         """Return whether node i is a leaf: support in T, or 0 steps left (finite DAGs)."""
@@ -547,60 +652,61 @@ class _Checker(BoundsMixin, StateWinMixin):
             raise Failed(f"{name} node #{i}: no steps")
         return nd["steps"] == 0
 
-    def _children(self, name, dag, keys, ws, i, a, listed) -> list[tuple[int, int, int]]:
+    def _children(self, name, keys, i, a, listed) -> tuple[int, list[tuple[int, int, int]]]:
         """Check that ``listed`` are the belief updates of node i under a (one step less).
 
         Beliefs are integer vectors w (b = w/Σw, gcd 1): u(t) = Σ_s w(s)·P(s,a,t) and the
         child for observation z is w_z = u|z / g_z, g_z = gcd(u|z); so
         P(z|b,a) = Σ_{t∈z} u(t) / (D·Σw) (paper §4.3, information-state update).
-        Return ``[(g_z, Σ_{t∈z} u(t), child)]``.
+        Return ``(C(w,a), [(g_z, Σ_{t∈z} u(t), child)])``.
         """
-        want = self._update(keys[i], ws[i], a)  # each distinct belief expanded once
-        if len(listed) != len(want) or len({keys[c] for c in listed}) != len(want) or \
-                any(keys[c] not in want for c in listed):
+        c, want = self._expand(keys[i], a)
+        got = {keys[k]: k for k in listed}
+        if len(got) != len(listed) or got.keys() != want.keys():
             raise Failed(f"{name} node #{i}: children under [{self.problem.actions[a]}] are "
                          "not its belief updates")
         if not self.closed:
-            nodes, tg, r = dag["nodes"], self.in_t[name], dag["nodes"][i]["steps"] - 1
-            for c in listed:
-                if not tg[c] and nodes[c].get("steps") != r:
-                    raise Failed(f"{name} node #{i}: child #{c} is not one step shorter")
-        return [want[keys[c]] + (c,) for c in listed]
+            tg, steps = self.in_t[name], self.steps[name]
+            r = steps[i] - 1
+            for k in listed:
+                if steps[k] != r and not tg[k]:
+                    raise Failed(f"{name} node #{i}: child #{k} is not one step shorter")
+        return c, [want[key] + (k,) for key, k in got.items()]
 
-    def _scaled(self, name, dag, ws, sups, m: int) -> tuple[list[int], list[Fraction], int]:
-        """Return the node values as integers Y_i, the values, and the closed-mode scale.
+    def _scaled(self, name, dag, tots, sups, m: int) -> tuple[list[int], list[Fraction], int]:
+        """Return the node values as integers Y_i, the root values, and the closed-mode scale.
 
         Finite horizon: Y_i = V_i·D^r·L·m·Σw_i with r the steps left (an integer for the
         true values, whose denominators divide D^r·L·m·Σw). Closed: Y_i = V_i·M with M
         the lcm of the value denominators.
         """
+        nodes = dag["nodes"]
         vals = []
-        for nd in dag["nodes"]:
+        for nd in nodes:
             num, _, den = nd["value"].partition("/")
             vals.append((int(num), int(den or 1)))
         big_m = lcm(1, *(q for _, q in vals)) if self.closed else 1
-        while len(self.dpow) <= max((nd.get("steps", 0) for nd in dag["nodes"]), default=0):
+        while len(self.dpow) <= max((nd.get("steps", 0) for nd in nodes), default=0):
             self.dpow.append(self.dpow[-1] * self.D)
         ys = []
+        scale, dpow, tgt = self.L * m, self.dpow, self.in_t[name]
         for i, (num, den) in enumerate(vals):
-            f = big_m if self.closed else \
-                self.dpow[dag["nodes"][i].get("steps", 0)] * self.L * m * sum(ws[i].values())
+            f = big_m if self.closed else dpow[nodes[i].get("steps", 0)] * scale * tots[i]
             y, rest = divmod(num * f, den)
-            if rest or (self.sup[sups[i]] <= self.target and y != 0):
-                raise Failed(f"{name} node #{i}: value {dag['nodes'][i]['value']} cannot be its "
+            if rest or (y and tgt[i]):
+                raise Failed(f"{name} node #{i}: value {nodes[i]['value']} cannot be its "
                              "Bellman value (denominator or target)")
             ys.append(y)
         return ys, [Fraction(*vals[r]) for r in dag["roots"]], big_m
 
-    def _rhs(self, i, nd, w, a, kids, ys, m, big_m) -> tuple[int, int]:
+    def _rhs(self, i, nd, tot, c, kids, ys, m, big_m) -> tuple[int, int]:
         """Return (lhs, rhs) of the scaled equation V(b) = c(b,a) + Σ_z P(z)·V(b_z).
 
         Finite: Y = D^r·m·C(w,a) + Σ_z g_z·Y_z. Closed: L·D·Σw·Y = D·M·C(w,a) +
         L·Σ_z (Σ_{t∈z} u(t))·Y_z, where C(w,a) = Σ_s w(s)·C(s,a).
         """
-        c = sum(k * self.cint[s][a] for s, k in w.items())
         if self.closed:
-            return (self.L * self.D * sum(w.values()) * ys[i],
+            return (self.L * self.D * tot * ys[i],
                     self.D * big_m * c + self.L * sum(sz * ys[j] for _, sz, j in kids))
         return ys[i], self.dpow[nd["steps"]] * m * c + sum(g * ys[j] for g, _, j in kids)
 
@@ -623,31 +729,33 @@ class _Checker(BoundsMixin, StateWinMixin):
         if "lower_dag" not in self.cert:
             raise Failed("no lower_dag")
         self._prepare_dags()
-        dag, ws, sups, keys = self._nodes("lower_dag")
+        dag, keys, sups, tots = self._nodes("lower_dag")
         corners = dag.get("leaves", "zero") == "corners"
         if corners and "subsolution" not in self.cert:
             raise Failed("lower_dag leaves are valued by corners, but there is no subsolution")
         m = self.cm if corners else 1
-        ys, roots, big_m = self._scaled("lower_dag", dag, ws, sups, m)
+        ys, roots, big_m = self._scaled("lower_dag", dag, tots, sups, m)
         names = self.problem.actions
+        allowed = {u: (set(self._an(self.allow[u])), self.allow[u]) for u in set(sups)}
         for i, nd in enumerate(dag["nodes"]):
             u = sups[i]
             if self._leaf("lower_dag", i, nd, u):
                 want = 0  # Y = Lc(b)·L·m·Σw at 0 steps left (m: lcm of the corners)
                 if corners and not self.sup[u] <= self.target:
-                    want = self.L * sum(k * self.cint_c.get(s, 0) for s, k in ws[i].items())
+                    want = self.L * sum(k * self.cint_c.get(s, 0) for s, k in self._pairs(keys[i]))
                 if nd.get("succ") or ys[i] != want:
                     raise Failed(f"lower_dag node #{i} is a leaf: value "
                                  f"{'Lc(b)' if want else '0'}, no children")
                 continue
             succ = nd.get("succ", {})
-            if not isinstance(succ, dict) or set(succ) != set(self._an(self.allow[u])):
+            an, acts = allowed[u]
+            if not isinstance(succ, dict) or succ.keys() != an:
                 raise Failed(f"lower_dag node #{i}: children must be listed for every "
-                             f"action of Allow = {sorted(self._an(self.allow[u]))}")
+                             f"action of Allow = {sorted(an)}")
             best = None
-            for a in self.allow[u]:
-                kids = self._children("lower_dag", dag, keys, ws, i, a, succ[names[a]])
-                lhs, rhs = self._rhs(i, nd, ws[i], a, kids, ys, m, big_m)
+            for a in acts:
+                c, kids = self._children("lower_dag", keys, i, a, succ[names[a]])
+                lhs, rhs = self._rhs(i, nd, tots[i], c, kids, ys, m, big_m)
                 best = rhs if best is None or rhs < best else best
             if lhs != best:
                 raise Failed(f"lower_dag node #{i}: value {nd['value']} is not the minimum "
@@ -663,7 +771,8 @@ class _Checker(BoundsMixin, StateWinMixin):
         if "upper_dag" not in self.cert:
             raise Failed("no upper_dag")
         self._prepare_dags()
-        dag, self.uw, self.usup, self.ukeys = self._nodes("upper_dag")
+        dag, self.ukeys, self.usup, self.utot = self._nodes("upper_dag")
+        self.uw = [dict(self._pairs(key)) for key in self.ukeys]  # {state: weight}
         self.uact, self.conts = [], []
         for i, nd in enumerate(dag["nodes"]):
             if self._leaf("upper_dag", i, nd, self.usup[i]):
@@ -705,14 +814,14 @@ class _Checker(BoundsMixin, StateWinMixin):
         xint = {k: x.numerator * (m // x.denominator) for k, x in self.x.items()}
         fint = {k: x.numerator * (m // x.denominator) for k, x in fx.items()}
         cont = dict(self.conts)
-        ys, roots, big_m = self._scaled("upper_dag", dag, self.uw, self.usup, m)
+        ys, roots, big_m = self._scaled("upper_dag", dag, self.utot, self.usup, m)
         kids = []
         for i, nd in enumerate(nodes):
             u, a = self.usup[i], self.uact[i]
             if a is not None:
-                kids.append(self._children("upper_dag", dag, self.ukeys, self.uw, i, a,
-                                           nd.get("succ", [])))
-                lhs, rhs = self._rhs(i, nd, self.uw[i], a, kids[-1], ys, m, big_m)
+                c, ks = self._children("upper_dag", self.ukeys, i, a, nd.get("succ", []))
+                kids.append(ks)
+                lhs, rhs = self._rhs(i, nd, self.utot[i], c, ks, ys, m, big_m)
             else:
                 kids.append([])
                 lhs, rhs = ys[i], 0
@@ -781,6 +890,24 @@ class _Checker(BoundsMixin, StateWinMixin):
         if holds != claim["certified"]:
             raise Failed(f"certified={claim['certified']}, but the {self.cert['mode']} "
                          f"criterion with epsilon {eps} {'holds' if holds else 'fails'}")
+
+
+@lru_cache(maxsize=1)
+def _bounds_checker():
+    """Return the checker with the ``fsc-*``/``subsolution-*`` obligations of
+    ``checker/bounds.py`` (imported here: it needs numpy, which paper certificates do not)."""
+    from . import bounds
+
+    class _Checker(_PaperChecker, bounds.BoundsMixin):
+        FAILED = (Failed, bounds.Failed)
+
+    return _Checker
+
+
+def __getattr__(name):  # ``_Checker``: the full checker (tests build it directly)
+    if name == "_Checker":
+        return _bounds_checker()
+    raise AttributeError(name)
 
 
 def _norm(v: str) -> str:

@@ -34,7 +34,7 @@ Reference: paper §4.2 (Win, Allow); solver side ``symbolic/statewin.py``.
 
 from __future__ import annotations
 
-from .bounds import Failed
+from .errors import Failed
 
 NAMES = ["state_win-losing", "state_win-mdp", "state_win-strategy", "state_win-supports"]
 

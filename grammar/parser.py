@@ -37,8 +37,41 @@ def caret_context(text: str, line: int, column: int) -> str:
 
 @lru_cache(maxsize=None)
 def grammar(name: str = "prism") -> Lark:
-    """Return the LALR parser of ``grammar/<name>.lark`` (built once)."""
-    return Lark.open(f"{name}.lark", rel_to=__file__, parser="lalr", propagate_positions=True)
+    """Return the LALR parser of ``grammar/<name>.lark`` (built once per process).
+
+    The LALR analysis (~0.1 s per grammar, most of a short ``surecost check``) is cached
+    on disk by lark itself (``cache=`` file, keyed by the SHA-256 of the grammar text,
+    the options, lark's and Python's versions; a stale or unreadable file is rebuilt), in
+    :func:`cache_dir`. Without a usable cache folder the grammar is analysed every time.
+    """
+    opts = dict(rel_to=__file__, parser="lalr", propagate_positions=True)
+    where = cache_dir()
+    if where is not None:
+        opts.update(cache=str(where / f"grammar-{name}.lark-cache"), cache_grammar=True)
+    return Lark.open(f"{name}.lark", **opts)
+
+
+def cache_dir() -> Path | None:
+    """Return the folder for cached grammar tables, or None to build them every time.
+
+    ``$SURECOST_CACHE_DIR`` (empty: no cache), else ``$XDG_CACHE_HOME/surecost``, else
+    ``~/.cache/surecost``; created (mode 0700) on first use.
+    """
+    import os
+
+    env = os.environ.get("SURECOST_CACHE_DIR")
+    if env is not None:
+        where = Path(env) if env else None
+    else:
+        base = os.environ.get("XDG_CACHE_HOME") or os.path.join(os.path.expanduser("~"), ".cache")
+        where = Path(base) / "surecost"
+    if where is None:
+        return None
+    try:
+        where.mkdir(mode=0o700, parents=True, exist_ok=True)
+    except OSError:
+        return None
+    return where if os.access(where, os.W_OK | os.R_OK) else None
 
 
 # ----------------------------------------------------------------- text -> tree
