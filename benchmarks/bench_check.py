@@ -7,15 +7,21 @@ sub-solution certificates; one solve run each, as several are time-limited). For
 does before writing); ``check`` = ``checker.check.check_files`` on the written
 certificate (reads it, validates the schema, rebuilds the model through grammar/, checks
 every obligation); ``front`` = load_model + make_problem alone, the part both need.
-Median of ``--runs`` runs, in-process (no interpreter start-up). Writes the section
-``check`` of benchmarks/RESULTS.md.
+Median of ``--runs`` runs, in-process (no interpreter start-up). *CLI*: the same two
+steps end to end as the user runs them, ``surecost solve MODEL … --cert C`` and
+``surecost check MODEL C`` as subprocesses (interpreter start-up, imports, reading the
+files; median of ``--runs`` runs, wall and CPU of the child). Writes the section ``check``
+of benchmarks/RESULTS.md.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import os
+import resource
 import statistics
+import subprocess
 import sys
 import tempfile
 import time
@@ -92,6 +98,55 @@ def _median(f, runs):
     return statistics.median(times), out
 
 
+def _cli() -> list[str]:
+    """The ``surecost`` console script of this interpreter (else ``python -m surecost``)."""
+    exe = Path(sys.executable).with_name("surecost")
+    return [str(exe)] if exe.exists() else [sys.executable, "-m", "surecost"]
+
+
+_FLAGS = {"max_k": "--max-k", "method": "--method", "epsilon": "--epsilon",
+          "time_limit": "--time-limit"}
+
+
+def cli_args(path, consts, prop, opts) -> list[str] | None:
+    """Return the ``solve`` arguments of a case, or None if an option has no CLI flag."""
+    if any(k not in _FLAGS for k in opts):
+        return None  # e.g. exact_closure=False (Algorithm 1 only) is an API option
+    out = [str(path), "--prop", prop, "-q"] + (["-c", consts] if consts else [])
+    for k, v in opts.items():
+        out += [_FLAGS[k], str(v)]
+    return out
+
+
+def _run_cli(args: list[str], ok=(0, 1, 3)) -> tuple[float, float]:
+    """Return (wall, CPU) seconds of one ``surecost`` subprocess."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
+    t = time.perf_counter()
+    out = subprocess.run(_cli() + args, capture_output=True, text=True,
+                         env=dict(os.environ, PYTHONHASHSEED="0"))
+    wall = time.perf_counter() - t
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    if out.returncode not in ok:
+        raise RuntimeError(f"surecost {' '.join(args)}: exit {out.returncode}: {out.stderr}")
+    return wall, (after.ru_utime - before.ru_utime) + (after.ru_stime - before.ru_stime)
+
+
+def cli_times(path, consts, prop, opts, runs, solve_runs, tmp: Path) -> dict:
+    """Median (wall, CPU) of ``surecost solve … --cert`` and ``surecost check``."""
+    args = cli_args(path, consts, prop, opts)
+    if args is None:
+        return {}
+    cert = tmp / "cli.json"
+    solves = [_run_cli(["solve"] + args + ["--cert", str(cert)]) for _ in range(solve_runs)]
+    check = ["check", str(path), str(cert)] + (["-c", consts] if consts else [])
+    _run_cli(check, ok=(0,))  # the certificate verifies (exit 0), else this raises
+    checks = [_run_cli(check, ok=(0,)) for _ in range(runs)]
+    return dict(cli_solve=statistics.median(w for w, _ in solves),
+                cli_solve_cpu=statistics.median(c for _, c in solves),
+                cli_check=statistics.median(w for w, _ in checks),
+                cli_check_cpu=statistics.median(c for _, c in checks))
+
+
 def bench(runs: int, cases=CASES, solve_runs=None):
     from surecost import api
     from surecost.checker.check import check_files
@@ -101,6 +156,7 @@ def bench(runs: int, cases=CASES, solve_runs=None):
 
     rows = []
     tmp = Path(tempfile.mkdtemp(prefix="bench-check-"))
+    _run_cli(["check", "--help"])  # warm the OS file cache for the CLI
     if solve_runs is not None:  # one warm-up for all (imports, grammar, numpy)
         _, path, consts, prop, opts = cases[0]
         api.solve(load_model(path, consts), prop, **opts)
@@ -124,7 +180,8 @@ def bench(runs: int, cases=CASES, solve_runs=None):
         check_files(path, cert, consts)
         t_check, rep = _median(lambda: check_files(path, cert, consts), runs)
         c = json.loads(cert.read_text())
-        rows.append((label, dict(solve=t_solve, check=t_check, front=t_front,
+        cli = cli_times(path, consts, prop, opts, runs, solve_runs or runs, tmp)
+        rows.append((label, dict(solve=t_solve, check=t_check, front=t_front, **cli,
                                  verdict=rep.verdict, kb=cert.stat().st_size / 1024,
                                  lower=res.lower, upper=res.upper, certified=res.certified,
                                  points=len(c.get("subsolution", {}).get("points", [])),
@@ -145,72 +202,108 @@ def _fmt(x) -> str:
     return s if len(s) <= 14 else f"{float(x):.6g}"
 
 
+def _ratio(a, b) -> str:
+    return f"{a / b:.1f}×" if b > 0 else "—"
+
+
+def _cli_cells(r) -> str:
+    """`| CLI solve | CLI check | CLI ratio` cells: wall s (CPU s)."""
+    if "cli_solve" not in r:
+        return " n/a | n/a | — |"
+    return (f" {r['cli_solve']:.3f} ({r['cli_solve_cpu']:.3f}) | {r['cli_check']:.3f} "
+            f"({r['cli_check_cpu']:.3f}) | {_ratio(r['cli_solve'], r['cli_check'])} |")
+
+
+def _counts(rows) -> tuple[int, int, int, int]:
+    """(in-process ≥ 5×, rows, CLI ≥ 5×, CLI rows)."""
+    done = [r for _, r in rows if r is not None]
+    cli = [r for r in done if "cli_solve" in r]
+    return (sum(r["solve"] >= 5 * r["check"] for r in done), len(done),
+            sum(r["cli_solve"] >= 5 * r["cli_check"] for r in cli), len(cli))
+
+
 def table(rows, runs) -> str:
     out = ["## Checking vs solving (`benchmarks/bench_check.py`)", "",
-           f"Median of {runs} in-process runs after a warm-up, wall time on a 2-core machine "
-           "shared with other jobs. *solve*: load the model + `surecost.solve` (default "
-           "options unless stated). *check*: `surecost check` in-process on the written "
-           "certificate (read, schema, rebuild through grammar/, all obligations). *front*: "
-           "load_model + make_problem, which both must do. *core* ratio = (solve − front) / "
-           "(check − front).", "",
+           f"Median of {runs} runs after a warm-up, wall time in seconds on a 2-core machine "
+           "shared with other jobs. *solve*: load the model + `surecost.solve` in-process "
+           "(default options unless stated). *check*: `surecost check` in-process on the "
+           "written certificate (read, schema, rebuild through grammar/, all obligations). "
+           "*front*: load_model + make_problem, which both must do. *core* ratio = "
+           "(solve − front) / (check − front). *CLI*: the user's commands end to end as "
+           "subprocesses, `surecost solve MODEL --prop P [-c …] [--max-k K] --cert C -q` and "
+           "`surecost check MODEL C`, wall (CPU of the child in parentheses), interpreter "
+           "start-up and imports included; the LALR tables of the grammar come from lark's "
+           "on-disk cache (`grammar/parser.py`). *n/a*: the case uses an API option with no "
+           "CLI flag (`exact_closure=False`).", "",
            "| case | [lower, upper] | cert KiB | verdict | solve s | check s | front s "
-           "| solve/check | core ratio |", "|---|---|---|---|---|---|---|---|---|"]
+           "| solve/check | core ratio | CLI solve s | CLI check s | CLI solve/check |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, r in rows:
         if r is None:
-            out.append(f"| {label} | (model not found) | | | | | | | |")
+            out.append(f"| {label} | (model not found) |" + " |" * 10)
             continue
-        core_s, core_c = r["solve"] - r["front"], r["check"] - r["front"]
-        core = f"{core_s / core_c:.1f}×" if core_c > 0 else "—"
+        core = _ratio(r["solve"] - r["front"], r["check"] - r["front"]) \
+            if r["check"] > r["front"] else "—"
         out.append(f"| {label} | [{_fmt(r['lower'])}, {_fmt(r['upper'])}]"
                    f"{'' if r['certified'] else ' (limit)'} | {r['kb']:.1f} | {r['verdict']} | "
                    f"{r['solve']:.4f} | {r['check']:.4f} | {r['front']:.4f} | "
-                   f"{r['solve'] / r['check']:.1f}× | {core} |")
-    done = [r for _, r in rows if r is not None]
-    fast = sum(1 for r in done if r["solve"] >= 5 * r["check"])
-    out += ["", f"Checking is at least 5× faster than solving on {fast} of {len(done)} "
-            "certificates (the target of issue 5 is all of them: **not met**). Why: on these "
-            "models the solver's own work is small (milliseconds; the shared front end — "
-            "parsing and building the explicit model — is most of both times), and a "
-            "finite-horizon certificate makes the checker re-derive every belief update of "
-            "the DAG for every allowed action (the lower bound is a minimum over all of them), "
-            "which is the same expansion work the solver does once, plus reading a large JSON "
-            "file. The checker wins where the solver searches (policy iteration on a finite "
-            "belief MDP, nested fixpoints, many horizons): see the *core* column."]
+                   f"{_ratio(r['solve'], r['check'])} | {core} |" + _cli_cells(r))
+    fast, n, cfast, cn = _counts(rows)
+    out += ["", f"Checking is at least 5× faster than solving on **{fast} of {n}** certificates "
+            f"in-process and on **{cfast} of {cn}** end to end (CLI); the target of issue 5 is "
+            f"all of them: {'met' if fast == n and cfast == cn else '**not met**'}.", "",
+            NOTES]
     return "\n".join(out)
+
+
+NOTES = """Why (measured with cProfile and per-phase timers, see the helper's report): on these
+models solving takes milliseconds and the shared front end (parsing with lark and building
+the explicit model) is most of both in-process times, so solve/check ≈ 1 and cannot reach 5×
+whatever the checker does (fig3: solve 3 ms with a 3 ms front end). End to end, both commands
+pay the interpreter start-up and the imports of lark and grammar/ (≈ 0.1 s); `solve`
+additionally imports its engine (numpy, scipy, sympy, dd, flint), which is why the CLI ratio
+is ≈ 2–3× on small models. A finite-horizon certificate (Algorithm 1's belief DAG) makes the
+checker re-derive every belief update of the DAG for every allowed action — the lower bound
+is a minimum over all of them — which is the expansion work the solver does too, plus
+reading and parsing a large JSON file; those rows stay below 1–2×. The checker wins where
+the solver searches (many horizons, policy iteration, sub-solution and FSC searches): see
+the *core* column and the bounds table."""
 
 
 def bounds_table(rows) -> str:
     out = ["### `solve --method bounds` certificates", "",
-           "One solve run per case (several stop at a time limit), check = median of the runs "
-           "as above. *points*: sub-solution points written (those that lift the sawtooth); "
-           "*nodes*/*pairs*: FSC nodes and (node, state) pairs of its reachable product chain.",
+           "One solve run per case (several stop at a time limit; CLI solve also one run), "
+           "check = median of the runs as above. *points*: sub-solution points written (those "
+           "that lift the sawtooth); *nodes*/*pairs*: FSC nodes and (node, state) pairs of "
+           "its reachable product chain.",
            "", "| case | [lower, upper] | gap | points | nodes | pairs | cert KiB | verdict "
-           "| solve s | check s | front s | solve/check | core ratio |",
-           "|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+           "| solve s | check s | front s | solve/check | core ratio | CLI solve s | "
+           "CLI check s | CLI solve/check |",
+           "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for label, r in rows:
         if r is None:
-            out.append(f"| {label} | (model not found) |" + " |" * 11)
+            out.append(f"| {label} | (model not found) |" + " |" * 14)
             continue
-        core_s, core_c = r["solve"] - r["front"], r["check"] - r["front"]
-        core = f"{core_s / core_c:.1f}×" if core_c > 0 else "—"
+        core = _ratio(r["solve"] - r["front"], r["check"] - r["front"]) \
+            if r["check"] > r["front"] else "—"
         gap = "∞" if r["upper"] == float("inf") else \
             f"{float((r['upper'] - r['lower']) / r['lower']):.2%}" if r["lower"] else "—"
         out.append(f"| {label} | [{_fmt(r['lower'])}, {_fmt(r['upper'])}]"
                    f"{'' if r['certified'] else ' (limit)'} | {gap} | {r['points']} | "
                    f"{r['nodes']} | {r['pairs']} | {r['kb']:.1f} | {r['verdict']} | "
                    f"{r['solve']:.3f} | {r['check']:.3f} | {r['front']:.3f} | "
-                   f"{r['solve'] / r['check']:.1f}× | {core} |")
-    done = [r for _, r in rows if r is not None]
-    fast = sum(1 for r in done if r["solve"] >= 5 * r["check"])
-    out += ["", f"With `--method bounds`, checking is at least 5× faster than solving on {fast} "
-            f"of {len(done)} certificates. The sub-solution and FSC obligations are local "
-            "(one backup per point and corner, one inequality per product pair) while the "
-            "search that finds them runs trials, float backups and exact re-certification "
-            "rounds; where the belief MDP is finite and small both are dominated by the "
-            "front end and the exact closure, as in the first table. Not in the table: "
-            "Hallway (noisy) with `--time-limit 60` took 271 s wall to stop (at [11.31, "
-            "1018.15], not certified) and its 3.2 MB certificate checks VERIFIED in 6.8 s "
-            "wall (CLI, including the Cassandra import)."]
+                   f"{_ratio(r['solve'], r['check'])} | {core} |" + _cli_cells(r))
+    fast, n, cfast, cn = _counts(rows)
+    out += ["", f"With `--method bounds`, checking is at least 5× faster than solving on "
+            f"**{fast} of {n}** certificates in-process and on **{cfast} of {cn}** end to end. "
+            "The sub-solution and FSC obligations are local (one backup per point and corner, "
+            "one inequality per product pair) while the search that finds them runs trials, "
+            "float backups and exact re-certification rounds; where the belief MDP is finite "
+            "and small both are dominated by the front end and the exact closure, as in the "
+            "first table. Not in the table: Hallway (noisy) with `--time-limit 60` took 271 s "
+            "wall to stop (at [11.31, 1018.15], not certified) and its 3.2 MB certificate "
+            "checks VERIFIED in 6.8 s wall (CLI, including the Cassandra import; measured "
+            "before this table's run)."]
     return "\n".join(out)
 
 

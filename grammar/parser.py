@@ -48,7 +48,60 @@ def grammar(name: str = "prism") -> Lark:
     where = cache_dir()
     if where is not None:
         opts.update(cache=str(where / f"grammar-{name}.lark-cache"), cache_grammar=True)
-    return Lark.open(f"{name}.lark", **opts)
+    return _start_positions_only(Lark.open(f"{name}.lark", **opts))
+
+
+class _StartPositions:
+    """lark's ``propagate_positions`` wrapper, start only (line, column, start_pos).
+
+    The AST keeps only where a construct starts (:func:`_p`); lark's own wrapper also
+    computes the end of every node, about a third of the parse time. The start follows
+    lark's rule exactly: a node starts at the start of its first child's *container* (the
+    text of a rule inlined into it, e.g. ``(`` of ``"(" expr ")"``).
+    tests/test_front_speed.py compares every node's start with lark's on all models.
+    """
+
+    __slots__ = ("node_builder",)
+
+    def __init__(self, node_builder):
+        self.node_builder = node_builder
+
+    def __call__(self, children):
+        res = self.node_builder(children)
+        if isinstance(res, Tree):
+            for c in children:
+                if isinstance(c, Tree):
+                    m = c.meta
+                    if m.empty:
+                        continue
+                    line = getattr(m, "container_line", m.line)
+                    col = getattr(m, "container_column", m.column)
+                    pos = getattr(m, "container_start_pos", m.start_pos)
+                elif isinstance(c, Token):
+                    line, col, pos = c.line, c.column, c.start_pos
+                else:
+                    continue
+                m = res.meta
+                if not hasattr(m, "line"):  # a fresh node (an inlined one keeps its own)
+                    m.line, m.column, m.start_pos, m.empty = line, col, pos, False
+                m.container_line, m.container_column, m.container_start_pos = line, col, pos
+                break
+        return res
+
+
+def _start_positions_only(g: Lark) -> Lark:
+    """Swap lark's position wrapper in ``g``'s LALR callbacks for :class:`_StartPositions`
+    (left as it is if this lark version lays its parser out differently)."""
+    from lark.parse_tree_builder import PropagatePositions
+
+    try:
+        callbacks = g.parser.parser.parser.callbacks
+    except AttributeError:
+        return g
+    for rule, cb in callbacks.items():
+        if type(cb) is PropagatePositions and cb.node_filter is None:
+            callbacks[rule] = _StartPositions(cb.node_builder)
+    return g
 
 
 def cache_dir() -> Path | None:
