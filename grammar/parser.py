@@ -68,6 +68,8 @@ class _StartPositions:
 
     def __call__(self, children):
         res = self.node_builder(children)
+        if len(children) == 1 and children[0] is res:
+            return res  # a `?rule` passing its only child on: lark's rule changes nothing
         if isinstance(res, Tree):
             for c in children:
                 if isinstance(c, Tree):
