@@ -156,6 +156,7 @@ def bench(runs: int, cases=CASES, solve_runs=None):
 
     rows = []
     tmp = Path(tempfile.mkdtemp(prefix="bench-check-"))
+    _load()
     _run_cli(["check", "--help"])  # warm the OS file cache for the CLI
     if solve_runs is not None:  # one warm-up for all (imports, grammar, numpy)
         _, path, consts, prop, opts = cases[0]
@@ -189,6 +190,7 @@ def bench(runs: int, cases=CASES, solve_runs=None):
                                  pairs=sum(len(n["values"])
                                            for n in c.get("fsc", {}).get("nodes", [])))))
         print(label, rows[-1][1], file=sys.stderr)
+        _load()
     return rows
 
 
@@ -222,10 +224,19 @@ def _counts(rows) -> tuple[int, int, int, int]:
             sum(r["cli_solve"] >= 5 * r["cli_check"] for r in cli), len(cli))
 
 
+LOAD: list[float] = []  # 1-minute load averages seen during the run
+
+
+def _load() -> None:
+    LOAD.append(os.getloadavg()[0])
+
+
 def table(rows, runs) -> str:
+    load = f" (1-minute load average {min(LOAD):.1f}–{max(LOAD):.1f} during the run)" \
+        if LOAD else ""
     out = ["## Checking vs solving (`benchmarks/bench_check.py`)", "",
            f"Median of {runs} runs after a warm-up, wall time in seconds on a 2-core machine "
-           "shared with other jobs. *solve*: load the model + `surecost.solve` in-process "
+           f"shared with other jobs{load}. *solve*: load the model + `surecost.solve` in-process "
            "(default options unless stated). *check*: `surecost check` in-process on the "
            "written certificate (read, schema, rebuild through grammar/, all obligations). "
            "*front*: load_model + make_problem, which both must do. *core* ratio = "
@@ -256,24 +267,27 @@ def table(rows, runs) -> str:
     return "\n".join(out)
 
 
-NOTES = """Why (measured with cProfile and per-phase timers, see the helper's report): on these
-models solving takes milliseconds and the shared front end (parsing with lark and building
-the explicit model) is most of both in-process times, so solve/check ≈ 1 and cannot reach 5×
-whatever the checker does (fig3: solve 3 ms with a 3 ms front end). End to end, both commands
-pay the interpreter start-up and the imports of lark and grammar/ (≈ 0.1 s); `solve`
-additionally imports its engine (numpy, scipy, sympy, dd, flint), which is why the CLI ratio
-is ≈ 2–3× on small models. A finite-horizon certificate (Algorithm 1's belief DAG) makes the
-checker re-derive every belief update of the DAG for every allowed action — the lower bound
-is a minimum over all of them — which is the expansion work the solver does too, plus
-reading and parsing a large JSON file; those rows stay below 1–2×. The checker wins where
-the solver searches (many horizons, policy iteration, sub-solution and FSC searches): see
-the *core* column and the bounds table."""
+NOTES = """Why the target is not met (profiles in the helper's report of 2026-12-13): on the
+small models solving takes milliseconds and the shared front end (lark parsing, building the
+explicit model) is most of both in-process times, so solve/check stays near 1 whatever the
+checker does; even the *core* ratio, front end removed, is below 5× on most of them, since
+the solver's own work there is a few milliseconds too. End to end both commands pay the same
+≈ 0.15–0.2 s of interpreter start-up and imports (lark, grammar/; `check` loads neither numpy
+nor the solver, `solve` of the paper's method adds python-flint), so the CLI ratio of a small
+model is ≈ 1–2×. A finite-horizon certificate (Algorithm 1's belief DAG: every (belief,
+steps-left) node within k steps under Allow) makes the checker re-derive the belief update of
+every node for every allowed action — the lower bound is a minimum over all of them — which
+is the expansion work the solver does as well, plus reading a JSON file of up to 10 MB; those
+rows stay at 0.3–2×. The checker wins where the solver searches (sub-solution and FSC
+searches, many horizons, policy iteration): the bounds table and the *core* column."""
 
 
 def bounds_table(rows) -> str:
     out = ["### `solve --method bounds` certificates", "",
            "One solve run per case (several stop at a time limit; CLI solve also one run), "
-           "check = median of the runs as above. *points*: sub-solution points written (those "
+           "check = median of the runs as above" + (f"; load average {min(LOAD):.1f}–"
+                                                    f"{max(LOAD):.1f} during the whole run"
+                                                    if LOAD else "") + ". *points*: sub-solution points written (those "
            "that lift the sawtooth); *nodes*/*pairs*: FSC nodes and (node, state) pairs of "
            "its reachable product chain.",
            "", "| case | [lower, upper] | gap | points | nodes | pairs | cert KiB | verdict "

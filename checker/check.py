@@ -686,12 +686,13 @@ class _PaperChecker(StateWinMixin):
             num, _, den = nd["value"].partition("/")
             vals.append((int(num), int(den or 1)))
         big_m = lcm(1, *(q for _, q in vals)) if self.closed else 1
-        while len(self.dpow) <= max((nd.get("steps", 0) for nd in nodes), default=0):
+        top = max((r for r in self.steps[name] if r is not None), default=0)
+        while len(self.dpow) <= top:
             self.dpow.append(self.dpow[-1] * self.D)
         ys = []
-        scale, dpow, tgt = self.L * m, self.dpow, self.in_t[name]
+        scale, dpow, tgt, steps = self.L * m, self.dpow, self.in_t[name], self.steps[name]
         for i, (num, den) in enumerate(vals):
-            f = big_m if self.closed else dpow[nodes[i].get("steps", 0)] * scale * tots[i]
+            f = big_m if self.closed else dpow[steps[i] or 0] * scale * tots[i]
             y, rest = divmod(num * f, den)
             if rest or (y and tgt[i]):
                 raise Failed(f"{name} node #{i}: value {nodes[i]['value']} cannot be its "
