@@ -1,6 +1,7 @@
 """Checking vs solving time on every certificate the test models produce.
 
-    /tmp/venv/bin/python benchmarks/bench_check.py [--runs 3] [--no-write] [--no-bounds]
+    /tmp/venv/bin/python benchmarks/bench_check.py [--runs 3] [--cli-runs 3] [--no-write]
+                                                   [--no-bounds]
 
 Two tables: the paper's method (``solve`` default) and ``solve --method bounds`` (FSC and
 sub-solution certificates; one solve run each, as several are time-limited). For each case: ``solve`` = load the model + ``surecost.solve`` (what ``solve --cert``
@@ -10,7 +11,7 @@ every obligation); ``front`` = load_model + make_problem alone, the part both ne
 Median of ``--runs`` runs, in-process (no interpreter start-up). *CLI*: the same two
 steps end to end as the user runs them, ``surecost solve MODEL … --cert C`` and
 ``surecost check MODEL C`` as subprocesses (interpreter start-up, imports, reading the
-files; median of ``--runs`` runs, wall and CPU of the child). Writes the section ``check``
+files; median of ``--cli-runs`` runs, wall and CPU of the child). Writes the section ``check``
 of benchmarks/RESULTS.md.
 """
 
@@ -147,7 +148,7 @@ def cli_times(path, consts, prop, opts, runs, solve_runs, tmp: Path) -> dict:
                 cli_check_cpu=statistics.median(c for _, c in checks))
 
 
-def bench(runs: int, cases=CASES, solve_runs=None):
+def bench(runs: int, cases=CASES, solve_runs=None, cli_runs: int = 3):
     from surecost import api
     from surecost.checker.check import check_files
     from surecost.grammar import load_model, make_problem
@@ -181,7 +182,7 @@ def bench(runs: int, cases=CASES, solve_runs=None):
         check_files(path, cert, consts)
         t_check, rep = _median(lambda: check_files(path, cert, consts), runs)
         c = json.loads(cert.read_text())
-        cli = cli_times(path, consts, prop, opts, runs, solve_runs or runs, tmp)
+        cli = cli_times(path, consts, prop, opts, cli_runs, solve_runs or cli_runs, tmp)
         rows.append((label, dict(solve=t_solve, check=t_check, front=t_front, **cli,
                                  verdict=rep.verdict, kb=cert.stat().st_size / 1024,
                                  lower=res.lower, upper=res.upper, certified=res.certified,
@@ -231,17 +232,19 @@ def _load() -> None:
     LOAD.append(os.getloadavg()[0])
 
 
-def table(rows, runs) -> str:
+def table(rows, runs, cli_runs=3) -> str:
     load = f" (1-minute load average {min(LOAD):.1f}–{max(LOAD):.1f} during the run)" \
         if LOAD else ""
     out = ["## Checking vs solving (`benchmarks/bench_check.py`)", "",
-           f"Median of {runs} runs after a warm-up, wall time in seconds on a 2-core machine "
+           f"Median of {runs} in-process / {cli_runs} CLI runs after a warm-up, wall time in "
+           "seconds on a 2-core machine "
            f"shared with other jobs{load}. *solve*: load the model + `surecost.solve` in-process "
            "(default options unless stated). *check*: `surecost check` in-process on the "
            "written certificate (read, schema, rebuild through grammar/, all obligations). "
            "*front*: load_model + make_problem, which both must do. *core* ratio = "
-           "(solve − front) / (check − front). *CLI*: the user's commands end to end as "
-           "subprocesses, `surecost solve MODEL --prop P [-c …] [--max-k K] --cert C -q` and "
+           "(solve − front) / (check − front) (—: a time within the noise of front). "
+           "*CLI*: the user's commands end to end as subprocesses, "
+           "`surecost solve MODEL --prop P [-c …] [--max-k K] --cert C -q` and "
            "`surecost check MODEL C`, wall (CPU of the child in parentheses), interpreter "
            "start-up and imports included; the LALR tables of the grammar come from lark's "
            "on-disk cache (`grammar/parser.py`). *n/a*: the case uses an API option with no "
@@ -254,7 +257,7 @@ def table(rows, runs) -> str:
             out.append(f"| {label} | (model not found) |" + " |" * 10)
             continue
         core = _ratio(r["solve"] - r["front"], r["check"] - r["front"]) \
-            if r["check"] > r["front"] else "—"
+            if min(r["solve"], r["check"]) > r["front"] else "—"  # else: below the noise
         out.append(f"| {label} | [{_fmt(r['lower'])}, {_fmt(r['upper'])}]"
                    f"{'' if r['certified'] else ' (limit)'} | {r['kb']:.1f} | {r['verdict']} | "
                    f"{r['solve']:.4f} | {r['check']:.4f} | {r['front']:.4f} | "
@@ -285,10 +288,11 @@ searches, many horizons, policy iteration): the bounds table and the *core* colu
 def bounds_table(rows) -> str:
     out = ["### `solve --method bounds` certificates", "",
            "One solve run per case (several stop at a time limit; CLI solve also one run), "
-           "check = median of the runs as above" + (f"; load average {min(LOAD):.1f}–"
-                                                    f"{max(LOAD):.1f} during the whole run"
-                                                    if LOAD else "") + ". *points*: sub-solution points written (those "
-           "that lift the sawtooth); *nodes*/*pairs*: FSC nodes and (node, state) pairs of "
+           "check = median of the runs as above"
+           + (f"; load average {min(LOAD):.1f}–{max(LOAD):.1f} during the whole run"
+              if LOAD else "")
+           + ". *points*: sub-solution points written (those that lift "
+           "the sawtooth); *nodes*/*pairs*: FSC nodes and (node, state) pairs of "
            "its reachable product chain.",
            "", "| case | [lower, upper] | gap | points | nodes | pairs | cert KiB | verdict "
            "| solve s | check s | front s | solve/check | core ratio | CLI solve s | "
@@ -299,7 +303,7 @@ def bounds_table(rows) -> str:
             out.append(f"| {label} | (model not found) |" + " |" * 14)
             continue
         core = _ratio(r["solve"] - r["front"], r["check"] - r["front"]) \
-            if r["check"] > r["front"] else "—"
+            if min(r["solve"], r["check"]) > r["front"] else "—"  # else: below the noise
         gap = "∞" if r["upper"] == float("inf") else \
             f"{float((r['upper'] - r['lower']) / r['lower']):.2%}" if r["lower"] else "—"
         out.append(f"| {label} | [{_fmt(r['lower'])}, {_fmt(r['upper'])}]"
@@ -335,14 +339,15 @@ def write_section(text: str) -> None:
 
 def main() -> None:
     ap = argparse.ArgumentParser()
-    ap.add_argument("--runs", type=int, default=3)
+    ap.add_argument("--runs", type=int, default=3, help="in-process runs per case")
+    ap.add_argument("--cli-runs", type=int, default=3, help="CLI subprocess runs per case")
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--no-bounds", action="store_true")
     args = ap.parse_args()
-    rows = bench(args.runs)
-    text = table(rows, args.runs)
+    rows = bench(args.runs, cli_runs=args.cli_runs)
+    text = table(rows, args.runs, args.cli_runs)
     if not args.no_bounds:
-        brows = bench(args.runs, BOUNDS_CASES, solve_runs=1)
+        brows = bench(args.runs, BOUNDS_CASES, solve_runs=1, cli_runs=args.cli_runs)
         text += "\n\n" + bounds_table(brows)
         rows += [(f"bounds: {label}", r) for label, r in brows]
     print(text)

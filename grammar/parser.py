@@ -110,7 +110,8 @@ def cache_dir() -> Path | None:
     """Return the folder for cached grammar tables, or None to build them every time.
 
     ``$SURECOST_CACHE_DIR`` (empty: no cache), else ``$XDG_CACHE_HOME/surecost``, else
-    ``~/.cache/surecost``; created (mode 0700) on first use.
+    ``~/.cache/surecost``; created (mode 0700) on first use. lark stores the tables as a
+    pickle, so the folder must be one only the user can write.
     """
     import os
 
