@@ -270,7 +270,7 @@ def table(rows, runs, cli_runs=3) -> str:
     return "\n".join(out)
 
 
-NOTES = """Why the target is not met (profiles in the helper's report of 2026-12-13): on the
+NOTES = """Why the target is not met (cProfile and per-phase timers): on the
 small models solving takes milliseconds and the shared front end (lark parsing, building the
 explicit model) is most of both in-process times, so solve/check stays near 1 whatever the
 checker does; even the *core* ratio, front end removed, is below 5× on most of them, since
