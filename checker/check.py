@@ -311,8 +311,11 @@ class _PaperChecker(StateWinMixin):
             if len(dag["roots"]) != len(self.problem.initial_beliefs):
                 raise Failed(f"{name}: {len(dag['roots'])} roots for "
                              f"{len(self.problem.initial_beliefs)} initial beliefs")
-            # (belief states are checked against the table when the nodes are read)
-            for i, nd in enumerate(dag["nodes"]):
+            nodes = dag["nodes"]
+            if nodes and max(map(max, (nd["belief"] for nd in nodes)))[0] >= ns:
+                for i, nd in enumerate(nodes):  # (max of [state, weight] pairs: largest state)
+                    within([j for j, _ in nd["belief"]], ns, f"{name} node #{i}")
+            for i, nd in enumerate(nodes):
                 kids = nd.get("succ", ())
                 if kids and max(chain.from_iterable(kids.values()) if isinstance(kids, dict)
                                 else kids, default=0) >= nn:

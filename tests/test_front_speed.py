@@ -111,3 +111,76 @@ def test_bounds_evidence_still_checked_with_bounds_module(tmp_path):
     rep = check_files(model, tmp_path / "c.json")
     assert rep.verdict == NOT_VERIFIED
     assert any(st == "FAILED" and n.startswith("fsc") for n, st, _ in rep.obligations)
+
+
+def _finite_cert(tmp_path):
+    from surecost import api
+    from surecost.grammar import load_model
+    from surecost.symbolic.certificate import write_certificate
+
+    model = REPO / "models" / "robot_ran.prism"
+    res = api.solve(load_model(model), 'R{"unit"}min=? [F "goal"]', exact_closure=False)
+    cert = write_certificate(tmp_path / "c.json", res.problem, model, None, res)
+    assert cert["lower_dag"]["horizon"] >= 2
+    return model, cert
+
+
+def _recheck(tmp_path, model, cert):
+    from surecost.checker.check import check_files
+
+    (tmp_path / "m.json").write_text(json.dumps(cert))
+    rep = check_files(model, tmp_path / "m.json")
+    failed = [(n, w) for n, st, w in rep.obligations if st == "FAILED"]
+    return rep.verdict, failed[0] if failed else None
+
+
+def test_dag_fast_paths_keep_every_check(tmp_path):
+    """The per-support plans, flat belief keys and cached updates reject what the plain
+    replay rejected: a belief or child index out of range (at ``states``), a child listed
+    twice or missing, a child with the wrong steps, a non-canonical belief."""
+    import copy
+
+    model, cert = _finite_cert(tmp_path)
+    assert _recheck(tmp_path, model, cert) == ("VERIFIED", None)
+    nodes = cert["lower_dag"]["nodes"]
+    inner = next(i for i, nd in enumerate(nodes) if nd.get("succ")
+                 and any(len(cs) >= 2 for cs in nd["succ"].values()))
+    act = next(a for a, cs in nodes[inner]["succ"].items() if len(cs) >= 2)
+
+    def mutant(f):
+        c = copy.deepcopy(cert)
+        f(c["lower_dag"]["nodes"])
+        return _recheck(tmp_path, model, c)
+
+    def far_state(ns):
+        ns[0]["belief"][-1][0] = len(cert["states"])
+
+    def far_child(ns):
+        ns[inner]["succ"][act][0] = len(ns)
+
+    def twice(ns):
+        cs = ns[inner]["succ"][act]
+        cs[1] = cs[0]
+
+    def missing(ns):
+        ns[inner]["succ"][act].pop()
+
+    def scaled(ns):
+        for pair in ns[inner]["belief"]:
+            pair[1] *= 2
+
+    v, (name, _) = mutant(far_state)
+    assert (v, name) == ("NOT VERIFIED", "states")
+    v, (name, _) = mutant(far_child)
+    assert (v, name) == ("NOT VERIFIED", "states")
+    for f in (twice, missing, scaled):
+        v, (name, why) = mutant(f)
+        assert (v, name) == ("NOT VERIFIED", "lower_dag"), (f.__name__, why)
+    # a child of another depth: same belief, the steps of its parent
+    c = copy.deepcopy(cert)
+    ns = c["lower_dag"]["nodes"]
+    kid = ns[inner]["succ"][act][0]
+    if "steps" in ns[kid]:
+        ns[kid]["steps"] = ns[inner]["steps"]
+        v, (name, why) = _recheck(tmp_path, model, c)
+        assert v == "NOT VERIFIED", why
