@@ -48,6 +48,7 @@ from math import lcm
 from operator import mul
 
 from .beliefs import IntModel, Key, as_fractions, canonical
+from .fastiter import FastDAG, NeedReference
 
 
 class LimitReached(Exception):
@@ -353,6 +354,8 @@ def closed(dag: BeliefDAG) -> bool:
     successors of all reachable beliefs are among the nodes: the belief MDP restricted
     to Allow is finite and fully known.
     """
+    if hasattr(dag, "is_closed"):
+        return dag.is_closed()
     return all(dag.edges[i] is not None for i in dag.layers[dag.k])
 
 
@@ -572,7 +575,7 @@ def _criterion(eps: Fraction, mode: str, t: Fraction, gap_paper: Fraction,
 def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
                time_limit: float | None = None, max_beliefs: int | None = None,
                max_k: int | None = None, progress=None, start: float | None = None,
-               exact_closure: bool = True) -> IterationResult:
+               exact_closure: bool = True, engine: str = "fast") -> IterationResult:
     """Run the paper's Algorithm 1 exactly (k = 1, 2, … until a criterion or a limit).
 
     Stops when α_k·U_allow ≤ ε (``mode="add"``) or ≤ ε·T_k (``"mult"``) — the paper's
@@ -581,10 +584,24 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
     KeyboardInterrupt is turned into such a stop. With ``exact_closure``, once the
     belief MDP reachable under Allow turns out finite it is solved exactly
     (:func:`solve_closed`), which gives lower = upper. Paper: §4.4, Algorithm 1.
+
+    ``engine``: ``"fast"`` (default) builds the DAG with ``fastiter.FastDAG`` (numpy,
+    layer at a time; it hands over to the reference engine whenever an int64 bound or a
+    hash check fails), ``"reference"`` with :class:`BeliefDAG`. Both give identical
+    node ids, steps, values, strategies and certificates.
     """
     start = time.monotonic() if start is None else start
     deadline = None if time_limit is None else start + time_limit
-    dag = BeliefDAG(problem, win, chain)
+    if engine not in ("fast", "reference"):
+        raise ValueError(f"unknown engine {engine!r} (fast, reference)")
+    dag = None
+    if engine == "fast":
+        try:
+            dag = FastDAG(problem, win, chain)
+        except NeedReference:
+            dag = None
+    if dag is None:
+        dag = BeliefDAG(problem, win, chain)
     u_allow = chain.u_allow
     _, _, cont0 = dag.root_values()
     best_upper, best_k = cont0, 0
@@ -605,7 +622,11 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
             reason = "horizon limit"
             break
         try:
-            dag.advance(deadline, max_beliefs)
+            try:
+                dag.advance(deadline, max_beliefs)
+            except NeedReference:  # the fast engine hands over to the reference one
+                dag = dag.to_reference()
+                dag.advance(deadline, max_beliefs)
         except LimitReached as e:
             reason = e.reason
             break

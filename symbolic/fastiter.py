@@ -1,0 +1,789 @@
+"""Algorithm 1 layer by layer in numpy: the same exact DAG and values as ``iteration.py``.
+
+:class:`FastDAG` builds the belief DAG of :class:`iteration.BeliefDAG` (same node ids,
+layers, edges, values R_r, A_r, E_r and chosen actions, see that module's docstring) but
+expands and evaluates a whole layer at once:
+
+* Nodes are stored per refined observation class z as int64 rows of canonical weights
+  over the states of z (0 outside the support). Beliefs never leave their class, so
+  equal beliefs are equal rows of one class.
+* Expanding a layer: for every class z, action a and successor class z', the
+  unnormalised successors are ``rows_z @ P_a[z, z']`` (integer matrix product), the
+  canonical child is the row divided by its gcd (``np.gcd``), and children are merged
+  with the existing nodes of z' by a 64-bit row hash, every hash match re-checked by an
+  exact row comparison (a collision hands over to the reference engine). New node ids
+  follow the reference engine's discovery order (layer order, then actions ascending,
+  then live successors by z, then target successors by z), so every id, layer and edge is
+  the reference one.
+* Evaluating a layer: padded tables ``G`` (g_z), ``J`` (child) per (node, slot), one slot
+  per (action, successor class); R and A for all actions by gathers and sums, the
+  lexicographic (R, A, E, lowest action) choice by masked minima. R and A are int64 when
+  the a-priori bounds ``R ≤ D^r·r·Cmax·W`` and ``A ≤ D^r·W`` (W the layer's largest Σw)
+  stay below 2^62, else Python-int object arrays; E is always a Python-int object array,
+  computed only along the chosen (and (R, A)-tied) actions, at the leaves only where used.
+* Forward guard: every expansion needs D·Σw < 2^62 and Cmax·Σw < 2^62 on the layer (so
+  the products and sums of the update cannot overflow) and class widths ≤ 62 (support
+  bitmasks); otherwise :class:`NeedReference` is raised before any change and
+  ``algorithm1`` continues on :meth:`FastDAG.to_reference`, the reference engine.
+
+The fields ``nodes``, ``index``, ``is_target``, ``edges``, ``layers`` and ``vals`` are lazy
+views with the reference types (tuples and Python ints) for the certificate writer, the
+strategy export and the exact closure.
+"""
+
+from __future__ import annotations
+
+import time
+from fractions import Fraction
+from math import lcm
+
+import numpy as np
+
+from .beliefs import IntModel, Key, canonical
+
+LIM = 1 << 62
+_MIX1 = np.uint64(0x9E3779B97F4A7C15)
+_MIX2 = np.uint64(0xBF58476D1CE4E5B9)
+
+
+class NeedReference(Exception):
+    """The fast engine cannot continue exactly (int64 bound or hash collision)."""
+
+
+def _hash(rows: np.ndarray, keys: np.ndarray) -> np.ndarray:
+    """Return a 64-bit hash per row (wrapping arithmetic; collisions are re-checked)."""
+    with np.errstate(over="ignore"):
+        h = rows.view(np.uint64) @ keys if rows.shape[1] else np.zeros(len(rows), np.uint64)
+        h = h ^ (h >> np.uint64(31))
+        h = h * _MIX2
+        h = h ^ (h >> np.uint64(29))
+    return h
+
+
+def _uniq(x: np.ndarray) -> np.ndarray:
+    """Sorted distinct values (sort based; np.unique's hash path is slow here)."""
+    s = np.sort(x)
+    if len(s) < 2:
+        return s
+    keep = np.empty(len(s), dtype=bool)
+    keep[0] = True
+    np.not_equal(s[1:], s[:-1], out=keep[1:])
+    return s[keep]
+
+
+def _group(x: np.ndarray):
+    """Return (sorted distinct values, inverse, index of the first occurrence of each)."""
+    o = np.argsort(x, kind="stable")
+    s = x[o]
+    keep = np.empty(len(s), dtype=bool)
+    if len(s):
+        keep[0] = True
+        np.not_equal(s[1:], s[:-1], out=keep[1:])
+    grp = np.cumsum(keep) - 1
+    inv = np.empty(len(x), dtype=np.int64)
+    inv[o] = grp
+    return s[keep], inv, o[keep]
+
+
+def _gcd_rows(block: np.ndarray) -> np.ndarray:
+    g = block[:, 0].copy()
+    for c in range(1, block.shape[1]):
+        np.gcd(g, block[:, c], out=g)
+    return g
+
+
+class _Layer:
+    """One layer: node ids (sorted); after expansion its slot tables."""
+
+    __slots__ = ("ids", "W", "maxW", "slot_a", "slot_live", "cols", "lcols", "C", "valid",
+                 "G", "J", "Jpos", "acts")
+
+    def __init__(self, ids: np.ndarray, W: np.ndarray):
+        self.ids = ids
+        self.W = W
+        self.maxW = int(W.max()) if len(W) else 0
+        self.J = None
+
+
+class _Vals:
+    """Values of one layer at the current horizon: R, A (int64 or object), E, a*."""
+
+    __slots__ = ("R", "A", "E", "act", "leaf", "have")
+
+    def __init__(self, R, A, E, act, leaf=False):
+        self.R, self.A, self.E, self.act, self.leaf = R, A, E, act, leaf
+        self.have = np.zeros(len(E), dtype=bool) if leaf else None
+
+
+class FastDAG:
+    """Drop-in replacement of :class:`iteration.BeliefDAG` (see the module docstring)."""
+
+    def __init__(self, problem, win, chain):
+        self.problem = problem
+        im = self.im = IntModel(problem)
+        self.D, self.L = im.D, im.L
+        self.allow = win.allow
+        self.chain = chain
+        self.M = lcm(1, *(v.denominator for v in chain.value.values()))
+        self._tint = {p: v.numerator * (self.M // v.denominator) for p, v in chain.value.items()}
+        n = problem.n_states
+        self.nA = len(problem.actions)
+        obs = problem.obs
+        target = problem.target
+        ncls = max(obs) + 1 if n else 0
+        members: list[list[int]] = [[] for _ in range(ncls)]
+        for s in range(n):
+            members[obs[s]].append(s)
+        self._cstates = [np.array(m, dtype=np.int64) for m in members]
+        self._ctarget = [bool(m) and m[0] in target for m in members]
+        if any(len(m) > 62 for m in members):
+            raise NeedReference("observation class wider than 62 states")
+        self._cpos = np.zeros(n, dtype=np.int64)
+        for m in members:
+            for j, s in enumerate(m):
+                self._cpos[s] = j
+        self._cmax = max((c for row in im.cost for c in row.values()), default=0)
+        if self._cmax >= LIM or self.D >= LIM:
+            raise NeedReference("scaled costs or probabilities too large")
+        rng = np.random.default_rng(0x5EC0)
+        self._hkeys = [rng.integers(1, 1 << 63, size=len(m), dtype=np.uint64) | np.uint64(1)
+                       for m in members]
+        self._plans: dict = {}
+        # node store
+        self._rows = [np.zeros((0, len(m)), dtype=np.int64) for m in members]
+        self._cgid = [np.zeros(0, dtype=np.int64) for _ in members]
+        self._chash: list[list[tuple[np.ndarray, np.ndarray]]] = [[] for _ in members]
+        self._cls = np.zeros(0, dtype=np.int64)
+        self._loc = np.zeros(0, dtype=np.int64)
+        self._sid = np.zeros(0, dtype=np.int64)
+        self._first = np.zeros(0, dtype=np.int64)  # first layer holding the node, -1: none
+        self._tgt = np.zeros(0, dtype=bool)
+        # supports
+        self._sup: dict[tuple[int, int], int] = {}
+        self._sup_states: list[tuple[int, ...]] = []
+        self._sup_allow: list[tuple[int, ...] | None] = []
+        self._sup_tv: list = []
+        self._sup_amask = np.zeros((0, self.nA), dtype=bool)
+        self.k = 0
+        self._edge_cache: dict[int, tuple] = {}
+        self._layer_lists: dict[int, list[int]] = {}
+        roots = []
+        for pz, b in problem.initial_beliefs:
+            roots.append((Fraction(pz), self._node_of_key(canonical(b), create=True)))
+        self.roots = tuple(roots)
+        first = sorted({i for _, i in roots if not self._tgt[i]})
+        ids = np.array(first, dtype=np.int64)
+        self._first[ids] = 0
+        self._layers = [_Layer(ids, self._totals(ids))]
+        self._vals = [self._leaf_vals(self._layers[0])]
+        self._dpow = [1]
+        self.nodes = _NodesView(self)
+        self.index = _IndexView(self)
+        self.is_target = _TargetView(self)
+        self.edges = _EdgesView(self)
+
+    # -- store -----------------------------------------------------------------------
+    def _support_ids(self, z: int, rows: np.ndarray) -> np.ndarray:
+        w = rows.shape[1]
+        bits = (rows > 0).astype(np.int64) @ (np.int64(1) << np.arange(w, dtype=np.int64))
+        ub, inv, _ = _group(bits)
+        out = np.empty(len(ub), dtype=np.int64)
+        cs = self._cstates[z]
+        for j, b in enumerate(ub.tolist()):
+            sid = self._sup.get((z, b))
+            if sid is None:
+                sid = self._sup[(z, b)] = len(self._sup_states)
+                st = tuple(int(cs[c]) for c in range(w) if b >> c & 1)
+                self._sup_states.append(st)
+                acts = None if self._ctarget[z] else self.allow.get(frozenset(st))
+                self._sup_allow.append(None if acts is None else tuple(sorted(acts)))
+                self._sup_tv.append(None)
+                mask = np.zeros((1, self.nA), dtype=bool)
+                if acts is not None:
+                    mask[0, list(acts)] = True
+                self._sup_amask = np.concatenate([self._sup_amask, mask])
+            out[j] = sid
+        return out[inv]
+
+    def _append(self, z: int, rows: np.ndarray, hashes: np.ndarray, ids: np.ndarray) -> None:
+        """Add new nodes ``ids`` (consecutive from len(nodes)) of class z."""
+        base = len(self._rows[z])
+        self._rows[z] = np.concatenate([self._rows[z], rows])
+        self._cgid[z] = np.concatenate([self._cgid[z], ids])
+        old = self._chash[z]
+        hs = np.concatenate([old[0][0], hashes]) if old else hashes
+        hi = np.concatenate([old[0][1], ids]) if old else ids
+        o = np.argsort(hs, kind="stable")
+        self._chash[z] = [(hs[o], hi[o])]
+        nn = int(ids.max()) + 1 if len(ids) else 0
+        if nn > len(self._cls):
+            grow = nn - len(self._cls)
+            self._cls = np.concatenate([self._cls, np.full(grow, -1, dtype=np.int64)])
+            self._loc = np.concatenate([self._loc, np.zeros(grow, dtype=np.int64)])
+            self._sid = np.concatenate([self._sid, np.zeros(grow, dtype=np.int64)])
+            self._first = np.concatenate([self._first, np.full(grow, -1, dtype=np.int64)])
+            self._tgt = np.concatenate([self._tgt, np.zeros(grow, dtype=bool)])
+        self._cls[ids] = z
+        self._loc[ids] = base + np.arange(len(ids), dtype=np.int64)
+        self._sid[ids] = self._support_ids(z, rows)
+        self._tgt[ids] = self._ctarget[z]
+
+    def _lookup(self, z: int, rows: np.ndarray, h: np.ndarray, srt: bool = False
+                ) -> np.ndarray:
+        """Return the node id of every row of class z (-1 when new); exact re-check."""
+        jid = np.full(len(h), -1, dtype=np.int64)
+        if len(h) > 64 and not srt:  # sorted queries: cache-friendly binary searches
+            o = np.argsort(h, kind="stable")
+            got = self._lookup(z, rows[o], h[o], True)
+            jid[o] = got
+            return jid
+        for hs, hid in self._chash[z]:
+            if not len(hs):
+                continue
+            p = np.searchsorted(hs, h)
+            p[p == len(hs)] = 0
+            m = hs[p] == h
+            jid[m] = hid[p[m]]
+        f = np.nonzero(jid >= 0)[0]
+        if len(f) and not np.array_equal(self._rows[z][self._loc[jid[f]]], rows[f]):
+            raise NeedReference("hash collision")
+        return jid
+
+    def _node_of_key(self, key: Key, create: bool = False) -> int | None:
+        s0 = key[0]
+        z = self.problem.obs[s0]
+        cs = self._cstates[z]
+        row = np.zeros((1, len(cs)), dtype=np.int64)
+        for s, w in zip(key[0::2], key[1::2]):
+            if self.problem.obs[s] != z:
+                return None
+            if w >= LIM:
+                if create:
+                    raise NeedReference("initial weights too large")
+                return None
+            row[0, self._cpos[s]] = w
+        h = _hash(row, self._hkeys[z])
+        j = int(self._lookup(z, row, h)[0])
+        if j >= 0 or not create:
+            return None if j < 0 else j
+        j = len(self._cls)
+        self._append(z, row, h, np.array([j], dtype=np.int64))
+        return j
+
+    def _key(self, i: int) -> Key:
+        z = int(self._cls[i])
+        row = self._rows[z][self._loc[i]].tolist()
+        cs = self._cstates[z].tolist()
+        out: list[int] = []
+        for s, w in zip(cs, row):
+            if w:
+                out.append(s)
+                out.append(w)
+        return tuple(out)
+
+    def _totals(self, ids: np.ndarray) -> np.ndarray:
+        W = np.zeros(len(ids), dtype=np.int64)
+        cls = self._cls[ids]
+        for z in np.unique(cls).tolist():
+            sel = np.nonzero(cls == z)[0]
+            W[sel] = self._rows[z][self._loc[ids[sel]]].sum(axis=1)
+        return W
+
+    def _plan(self, z: int, a: int):
+        """Return ``[(z', cols of z', P block (|z| × |z'|)), ...]`` for class z under a."""
+        key = (z, a)
+        got = self._plans.get(key)
+        if got is not None:
+            return got
+        cs = self._cstates[z].tolist()
+        obs = self.problem.obs
+        into: dict[int, dict[int, int]] = {}
+        for j, s in enumerate(cs):
+            for t, p, _ in self.im.trans[s].get(a, ()):
+                d = into.setdefault(obs[t], {})
+                d[(j, t)] = d.get((j, t), 0) + p
+        out = []
+        for z2 in sorted(into):
+            blk = np.zeros((len(cs), len(self._cstates[z2])), dtype=np.int64)
+            for (j, t), p in into[z2].items():
+                blk[j, self._cpos[t]] += p
+            out.append((z2, blk))
+        cost = np.array([self.im.cost[s].get(a, 0) for s in cs], dtype=np.int64)
+        got = self._plans[key] = (out, cost)
+        return got
+
+    # -- expansion -------------------------------------------------------------------
+    def _expand(self, lay: _Layer):
+        """Expand a layer: return (tables, new nodes, next layer) without committing."""
+        ids = lay.ids
+        m = len(ids)
+        if lay.maxW and (self.D * lay.maxW >= LIM or self._cmax * lay.maxW >= LIM):
+            raise NeedReference("weights too large for int64")
+        nA = self.nA
+        cls = self._cls[ids]
+        sid = self._sid[ids]
+        bad = [i for i, s in zip(ids.tolist(), sid.tolist()) if self._sup_allow[s] is None]
+        if bad:
+            u = frozenset(self._sup_states[int(self._sid[bad[0]])])
+            raise RuntimeError(f"belief support {sorted(u)} is not winning: Allow is undefined")
+        amask = self._sup_amask[sid]
+        C = np.zeros((m, nA), dtype=np.int64)
+        blocks = []  # (a, z2, positions, g, canon rows)
+        for z in np.unique(cls).tolist():
+            sel = np.nonzero(cls == z)[0]
+            rows = self._rows[z][self._loc[ids[sel]]]
+            am = amask[sel]
+            for a in np.nonzero(am.any(axis=0))[0].tolist():
+                plan, cost = self._plan(z, a)
+                ok = am[:, a]
+                pa = sel[ok]
+                ra = rows[ok]
+                C[pa, a] = ra @ cost
+                for z2, blk in plan:
+                    u = ra @ blk
+                    g = _gcd_rows(u)
+                    pr = g > 0
+                    if not pr.all():
+                        pa2, u, g = pa[pr], u[pr], g[pr]
+                    else:
+                        pa2 = pa
+                    if u.shape[1] > 1:
+                        u = u // g[:, None]
+                    else:
+                        u = np.ones_like(u)
+                    blocks.append((a, z2, pa2, g, u))
+        # slots, in the reference's order within a node: action, live before target, z
+        skeys = sorted({(a, self._ctarget[z2], z2) for a, z2, *_ in blocks})
+        sidx = {(a, z2): j for j, (a, _, z2) in enumerate(skeys)}
+        S = len(skeys)
+        G = np.zeros((m, S), dtype=np.int64)
+        J = np.full((m, S), -1, dtype=np.int64)
+        byz: dict[int, list] = {}
+        for a, z2, pa, g, u in blocks:
+            j = sidx[(a, z2)]
+            G[pa, j] = g
+            byz.setdefault(z2, []).append((j, pa, u))
+        n0 = len(self._cls)
+        newc = []  # (z2, rows, hashes, minrank, occurrence rows, inverse)
+        for z2, lst in byz.items():
+            rows = np.concatenate([u for _, _, u in lst])
+            pos = np.concatenate([pa for _, pa, _ in lst])
+            slot = np.concatenate([np.full(len(pa), j, dtype=np.int64) for j, pa, _ in lst])
+            h = _hash(rows, self._hkeys[z2])
+            jid = self._lookup(z2, rows, h)
+            new = np.nonzero(jid < 0)[0]
+            if len(new):
+                rank = pos[new] * S + slot[new]
+                o = np.argsort(rank, kind="stable")
+                hn = h[new][o]
+                uh, inv, first = _group(hn)
+                rn = rows[new][o]
+                reps = rn[first]
+                if not np.array_equal(reps[inv], rn):
+                    raise NeedReference("hash collision")
+            J[pos, slot] = jid
+            if len(new):
+                newc.append((z2, reps, uh, rank[o][first], new[o], inv, jid, pos, slot))
+        # global ids of the new nodes: discovery order = smallest rank
+        if newc:
+            allrank = np.concatenate([c[3] for c in newc])
+            order = np.argsort(allrank, kind="stable")
+            gid = np.empty(len(allrank), dtype=np.int64)
+            gid[order] = n0 + np.arange(len(allrank), dtype=np.int64)
+            off = 0
+            adds = []
+            for z2, reps, uh, _, newo, inv, jid, pos, slot in newc:
+                g_ids = gid[off:off + len(reps)]
+                off += len(reps)
+                jid = jid.copy()
+                jid[newo] = g_ids[inv]
+                J[pos, slot] = jid
+                adds.append((z2, reps, uh, g_ids))
+        else:
+            adds = []
+        tab = (skeys, C, amask, G, J)
+        return tab, adds
+
+    def _commit_tables(self, lay: _Layer, tab) -> None:
+        skeys, C, amask, G, J = tab
+        lay.slot_a = np.array([a for a, _, _ in skeys], dtype=np.int64)
+        lay.slot_live = np.array([not t for _, t, _ in skeys], dtype=bool)
+        lay.C, lay.valid, lay.G, lay.J = C, amask, G, J
+        lay.acts = np.nonzero(amask.any(axis=0))[0].tolist()
+        lay.cols = {a: np.nonzero(lay.slot_a == a)[0] for a in lay.acts}
+        lay.lcols = {a: np.nonzero((lay.slot_a == a) & lay.slot_live)[0] for a in lay.acts}
+
+    # -- values ----------------------------------------------------------------------
+    def _leaf_vals(self, lay: _Layer) -> _Vals:
+        m = len(lay.ids)
+        E = np.zeros(m + 1, dtype=object)
+        v = _Vals(np.zeros(m + 1, dtype=np.int64), np.append(lay.W, 0), E,
+                  np.full(m, -1, dtype=np.int64), True)
+        v.have[m] = True
+        return v
+
+    def _leaf_E(self, lay: _Layer, vals: _Vals, pos: np.ndarray) -> None:
+        """Fill E_0 = Σ w(s)·M·T_allow(s, supp) at the given leaf positions (if missing)."""
+        E = vals.E
+        pos = _uniq(pos)
+        pos = pos[pos < len(lay.ids)]
+        pos = pos[~vals.have[pos]]
+        if not len(pos):
+            return
+        vals.have[pos] = True
+        ids = lay.ids[pos]
+        cls = self._cls[ids]
+        for z in np.unique(cls).tolist():
+            sel = np.nonzero(cls == z)[0]
+            nid = ids[sel]
+            rows = self._rows[z][self._loc[nid]].astype(object)
+            sids = self._sid[nid]
+            us = _uniq(sids).tolist()
+            tv = np.empty((len(us), rows.shape[1]), dtype=object)
+            for j, s in enumerate(us):
+                t = self._sup_tv[s]
+                if t is None:
+                    st = self._sup_states[s]
+                    u = frozenset(st)
+                    t = [0] * rows.shape[1]
+                    for x in st:
+                        t[self._cpos[x]] = self._tint[(x, u)]
+                    self._sup_tv[s] = t
+                tv[j] = t
+            tix = np.searchsorted(np.array(us, dtype=np.int64), sids)
+            E[pos[sel]] = (rows * tv[tix]).sum(axis=1)
+
+    def _E_at(self, li: int, vals: _Vals, pos: np.ndarray) -> np.ndarray:
+        if vals.leaf:
+            self._leaf_E(self._layers[li], vals, pos.reshape(-1))
+        return vals.E[pos]
+
+    def _evaluate(self, d: int, r: int, nxt: _Vals) -> _Vals:
+        lay = self._layers[d]
+        m = len(lay.ids)
+        dr = self._dpow[r]
+        br = dr * self._cmax * r * lay.maxW
+        ba = dr * lay.maxW
+        objr, obja = br >= LIM, ba >= LIM
+        Rn, An = nxt.R, nxt.A
+        Rn = Rn.astype(object) if objr else Rn.astype(np.int64)
+        An = An.astype(object) if obja else An.astype(np.int64)
+        G, Jp = lay.G, lay.Jpos
+        Gr = G.astype(object) if objr else G
+        Ga = G.astype(object) if obja else G
+        sent_r, sent_a = br + 1, ba + 1
+        R = np.full((m, self.nA), sent_r, dtype=object if objr else np.int64)
+        for a in lay.acts:
+            c = lay.lcols[a]
+            v = (lay.C[:, a].astype(object) if objr else lay.C[:, a]) * dr
+            if len(c):
+                v = v + (Gr[:, c] * Rn[Jp[:, c]]).sum(axis=1)
+            R[:, a] = np.where(lay.valid[:, a], v, sent_r)
+        best = R.min(axis=1)
+        cand = R == best[:, None]
+        A = np.full((m, self.nA), sent_a, dtype=object if obja else np.int64)
+        for a in lay.acts:
+            c = lay.lcols[a]
+            if len(c):
+                v = (Ga[:, c] * An[Jp[:, c]]).sum(axis=1)
+            else:
+                v = np.zeros(m, dtype=object if obja else np.int64)
+            A[:, a] = np.where(cand[:, a], v, sent_a)
+        besta = A.min(axis=1)
+        cand2 = A == besta[:, None]
+        act = cand2.argmax(axis=1)
+        multi = np.nonzero(cand2.sum(axis=1) > 1)[0]
+        if len(multi):
+            best_e = np.full(len(multi), None, dtype=object)
+            best_a = act[multi].copy()
+            for a in lay.acts:
+                rows = np.nonzero(cand2[multi, a])[0]
+                if not len(rows):
+                    continue
+                e = self._E_sum(d, nxt, multi[rows], a)
+                for j, x in zip(rows.tolist(), e.tolist()):
+                    if best_e[j] is None or x < best_e[j]:
+                        best_e[j], best_a[j] = x, a
+            act[multi] = best_a
+        E = np.full(m + 1, 0, dtype=object)
+        for a in lay.acts:
+            rows = np.nonzero(act == a)[0]
+            if len(rows):
+                E[rows] = self._E_sum(d, nxt, rows, a)
+        return _Vals(np.append(best, 0), np.append(besta, 0), E, act)
+
+    def _E_sum(self, d: int, nxt: _Vals, rows: np.ndarray, a: int) -> np.ndarray:
+        lay = self._layers[d]
+        c = lay.lcols[a]
+        if not len(c):
+            return np.zeros(len(rows), dtype=object)
+        p = lay.Jpos[rows][:, c]
+        e = self._E_at(d + 1, nxt, p)
+        return (lay.G[rows][:, c].astype(object) * e).sum(axis=1)
+
+    # -- one step --------------------------------------------------------------------
+    def advance(self, deadline: float | None = None, max_beliefs: int | None = None) -> None:
+        """Go from horizon k to k+1 (same contract as ``BeliefDAG.advance``)."""
+        from .iteration import LimitReached
+
+        k = self.k
+        lay = self._layers[k]
+        tab, adds = self._expand(lay)
+        skeys, _, _, _, J = tab
+        live = np.array([not t for _, t, _ in skeys], dtype=bool)
+        jl = J[:, live]
+        nxt_ids = _uniq(jl[jl >= 0])
+        if deadline is not None and time.monotonic() > deadline:
+            raise LimitReached("time limit")
+        if max_beliefs is not None and self.n_beliefs + len(nxt_ids) > max_beliefs:
+            raise LimitReached("belief limit")
+        # commit the structure
+        for z2, reps, uh, g_ids in adds:
+            self._append(z2, reps, uh, g_ids)
+        self._commit_tables(lay, tab)
+        pmap = np.full(len(self._cls) + 1, len(nxt_ids), dtype=np.int64)
+        pmap[nxt_ids] = np.arange(len(nxt_ids), dtype=np.int64)
+        lay.Jpos = pmap[np.where(lay.slot_live[None, :], J, -1)]
+        fresh = nxt_ids[self._first[nxt_ids] < 0]
+        self._first[fresh] = k + 1
+        nlay = _Layer(nxt_ids, self._totals(nxt_ids))
+        kk = k + 1
+        while len(self._dpow) <= kk:
+            self._dpow.append(self._dpow[-1] * self.D)
+        layers = self._layers + [nlay]
+        old_layers = self._layers
+        self._layers = layers
+        try:
+            vals: list = [None] * (kk + 1)
+            vals[kk] = self._leaf_vals(nlay)
+            for d in range(kk - 1, -1, -1):
+                vals[d] = self._evaluate(d, kk - d, vals[d + 1])
+                if deadline is not None and time.monotonic() > deadline:
+                    raise LimitReached("time limit")
+        except BaseException:
+            self._layers = old_layers
+            raise
+        self._vals = vals
+        self.k = kk
+
+    # -- reference interface ---------------------------------------------------------
+    @property
+    def n_beliefs(self) -> int:
+        return sum(len(lay.ids) for lay in self._layers[:self.k + 1])
+
+    @property
+    def layers(self) -> list[list[int]]:
+        out = []
+        for d in range(self.k + 1):
+            got = self._layer_lists.get(d)
+            if got is None:
+                got = self._layer_lists[d] = self._layers[d].ids.tolist()
+            out.append(got)
+        return out
+
+    @property
+    def vals(self) -> list:
+        return [_ValsView(self, self.k - r) for r in range(self.k + 1)]
+
+    def is_closed(self) -> bool:
+        ids = self._layers[self.k].ids
+        f = self._first[ids]
+        return bool(np.all((f >= 0) & (f < self.k)))
+
+    def _val(self, d: int, pos: int) -> tuple:
+        v = self._vals[d]
+        if v.leaf and not v.have[pos]:
+            self._leaf_E(self._layers[d], v, np.array([pos]))
+        return (int(v.R[pos]), int(v.A[pos]), int(v.E[pos]), int(v.act[pos]))
+
+    def _pos(self, d: int, i: int) -> int:
+        ids = self._layers[d].ids
+        p = int(np.searchsorted(ids, i))
+        if p >= len(ids) or ids[p] != i:
+            raise KeyError(i)
+        return p
+
+    def root_values(self) -> tuple[Fraction, Fraction, Fraction]:
+        """Return (T_k, α_k, leaf continuation), as ``BeliefDAG.root_values``."""
+        dk = self._dpow[self.k]
+        t = alpha = cont = Fraction(0)
+        for pz, i in self.roots:
+            if self._tgt[i]:
+                continue
+            r, a, e, _ = self._val(0, self._pos(0, i))
+            w = int(self._layers[0].W[self._pos(0, i)])
+            t += pz * Fraction(r, dk * self.L * w)
+            alpha += pz * Fraction(a, dk * w)
+            cont += pz * Fraction(e, dk * self.M * w)
+        return t, alpha, cont
+
+    def value(self, d: int, i: int) -> tuple[Fraction, Fraction, int]:
+        r = self.k - d
+        p = self._pos(d, i)
+        rv, av, _, a = self._val(d, p)
+        w = int(self._layers[d].W[p])
+        dr = self.D ** r
+        return Fraction(rv, dr * self.L * w), Fraction(av, dr * w), a
+
+    def strategy_choices(self) -> list[dict[int, int]]:
+        """Per depth d < k, {node: chosen action} over the nodes σ^FO_k reaches."""
+        out: list[dict[int, int]] = []
+        frontier = np.array([i for _, i in self.roots if not self._tgt[i]], dtype=np.int64)
+        for d in range(self.k):
+            lay = self._layers[d]
+            pos = np.searchsorted(lay.ids, frontier)
+            a = self._vals[d].act[pos]
+            out.append(dict(zip(frontier.tolist(), a.tolist())))
+            Jf = lay.J[pos]
+            mask = (lay.slot_live[None, :] & (lay.slot_a[None, :] == a[:, None]) & (Jf >= 0))
+            ch = Jf[mask]
+            _, _, first = _group(ch)
+            frontier = ch[np.sort(first)]
+        return out
+
+    def _edges_of(self, i: int):
+        got = self._edge_cache.get(i)
+        if got is not None:
+            return got
+        if i >= len(self._first) or self._tgt[i]:
+            return None
+        f = int(self._first[i])
+        if f < 0 or f >= self.k or self._layers[f].J is None:
+            return None
+        lay = self._layers[f]
+        p = self._pos(f, i)
+        G, J = lay.G[p].tolist(), lay.J[p].tolist()
+        sa, sl = lay.slot_a.tolist(), lay.slot_live.tolist()
+        out = []
+        for a in range(self.nA):
+            if not lay.valid[p, a]:
+                continue
+            live = tuple((G[s], J[s]) for s in range(len(sa)) if sa[s] == a and sl[s] and J[s] >= 0)
+            tgt = tuple((G[s], J[s]) for s in range(len(sa))
+                        if sa[s] == a and not sl[s] and J[s] >= 0)
+            out.append((a, int(lay.C[p, a]), live, tgt))
+        got = self._edge_cache[i] = tuple(out)
+        return got
+
+    def to_reference(self):
+        """Return a ``BeliefDAG`` with the same state (for the exact fallback and tests)."""
+        from .iteration import BeliefDAG
+
+        ref = BeliefDAG.__new__(BeliefDAG)
+        ref.problem, ref.im, ref.D, ref.L = self.problem, IntModel(self.problem), self.D, self.L
+        ref.allow, ref.chain, ref.M, ref._tint = self.allow, self.chain, self.M, self._tint
+        ref._acts, ref._tvec = {}, {}
+        ref.nodes = list(self.nodes)
+        ref.index = {key: i for i, key in enumerate(ref.nodes)}
+        ref.is_target = [bool(x) for x in self._tgt]
+        ref.edges = [self._edges_of(i) for i in range(len(ref.nodes))]
+        ref.k = self.k
+        ref.roots = self.roots
+        ref.layers = [list(x) for x in self.layers]
+        ref.vals = [{i: self._val(self.k - r, p) for p, i in enumerate(ref.layers[self.k - r])}
+                    for r in range(self.k + 1)]
+        ref._dpow = list(self._dpow)
+        return ref
+
+
+class _NodesView:
+    def __init__(self, dag: FastDAG):
+        self._dag = dag
+
+    def __len__(self) -> int:
+        return len(self._dag._cls)
+
+    def __getitem__(self, i: int) -> Key:
+        if i < 0:
+            i += len(self)
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        return self._dag._key(i)
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self._dag._key(i)
+
+
+class _TargetView:
+    def __init__(self, dag: FastDAG):
+        self._dag = dag
+
+    def __len__(self) -> int:
+        return len(self._dag._tgt)
+
+    def __getitem__(self, i: int) -> bool:
+        return bool(self._dag._tgt[i])
+
+    def __iter__(self):
+        return iter(self._dag._tgt.tolist())
+
+
+class _EdgesView:
+    def __init__(self, dag: FastDAG):
+        self._dag = dag
+
+    def __len__(self) -> int:
+        return len(self._dag._cls)
+
+    def __getitem__(self, i: int):
+        if not 0 <= i < len(self):
+            raise IndexError(i)
+        return self._dag._edges_of(i)
+
+    def __iter__(self):
+        for i in range(len(self)):
+            yield self._dag._edges_of(i)
+
+
+class _IndexView:
+    def __init__(self, dag: FastDAG):
+        self._dag = dag
+
+    def get(self, key, default=None):
+        try:
+            j = self._dag._node_of_key(tuple(key))
+        except (IndexError, KeyError, TypeError):
+            return default
+        return default if j is None else j
+
+    def __getitem__(self, key) -> int:
+        j = self.get(key)
+        if j is None:
+            raise KeyError(key)
+        return j
+
+    def __contains__(self, key) -> bool:
+        return self.get(key) is not None
+
+    def __len__(self) -> int:
+        return len(self._dag._cls)
+
+
+class _ValsView:
+    """``vals[r]`` of the reference: {node of layer k − r: (R, A, E, a*)}."""
+
+    def __init__(self, dag: FastDAG, d: int):
+        self._dag, self._d = dag, d
+
+    def __getitem__(self, i: int) -> tuple:
+        return self._dag._val(self._d, self._dag._pos(self._d, i))
+
+    def __contains__(self, i) -> bool:
+        try:
+            self._dag._pos(self._d, i)
+        except (KeyError, TypeError):
+            return False
+        return True
+
+    def __len__(self) -> int:
+        return len(self._dag._layers[self._d].ids)
+
+    def __iter__(self):
+        return iter(self._dag._layers[self._d].ids.tolist())
+
+    def keys(self):
+        return list(self)
+
+    def items(self):
+        return [(i, self[i]) for i in self]
