@@ -108,11 +108,12 @@ class _Layer:
 class _Vals:
     """Values of one layer at the current horizon: R, A (int64 or object), E, a*."""
 
-    __slots__ = ("R", "A", "E", "act", "leaf", "have")
+    __slots__ = ("R", "A", "E", "act", "leaf", "have", "cand", "multi")
 
     def __init__(self, R, A, E, act, leaf=False):
         self.R, self.A, self.E, self.act, self.leaf = R, A, E, act, leaf
         self.have = np.zeros(len(E), dtype=bool) if leaf else None
+        self.cand = self.multi = None
 
 
 class FastDAG:
@@ -158,6 +159,7 @@ class FastDAG:
         self._sid = np.zeros(0, dtype=np.int64)
         self._first = np.zeros(0, dtype=np.int64)  # first layer holding the node, -1: none
         self._tgt = np.zeros(0, dtype=bool)
+        self._Wn = np.zeros(0, dtype=np.int64)
         # supports
         self._sup: dict[tuple[int, int], int] = {}
         self._sup_states: list[tuple[int, ...]] = []
@@ -186,7 +188,8 @@ class FastDAG:
     def _support_ids(self, z: int, rows: np.ndarray) -> np.ndarray:
         w = rows.shape[1]
         bits = (rows > 0).astype(np.int64) @ (np.int64(1) << np.arange(w, dtype=np.int64))
-        ub, inv, _ = _group(bits)
+        ub = _uniq(bits)
+        inv = np.searchsorted(ub, bits)
         out = np.empty(len(ub), dtype=np.int64)
         cs = self._cstates[z]
         for j, b in enumerate(ub.tolist()):
@@ -210,11 +213,15 @@ class FastDAG:
         base = len(self._rows[z])
         self._rows[z] = np.concatenate([self._rows[z], rows])
         self._cgid[z] = np.concatenate([self._cgid[z], ids])
-        old = self._chash[z]
-        hs = np.concatenate([old[0][0], hashes]) if old else hashes
-        hi = np.concatenate([old[0][1], ids]) if old else ids
-        o = np.argsort(hs, kind="stable")
-        self._chash[z] = [(hs[o], hi[o])]
+        if len(hashes) > 1 and not np.all(hashes[1:] > hashes[:-1]):
+            o = np.argsort(hashes)
+            hashes, ids = hashes[o], ids[o]
+        if self._chash[z]:  # one sorted array per class: merge
+            hs, hi = self._chash[z][0]
+            at = np.searchsorted(hs, hashes)
+            self._chash[z] = [(np.insert(hs, at, hashes), np.insert(hi, at, ids))]
+        else:
+            self._chash[z] = [(hashes, ids)]
         nn = int(ids.max()) + 1 if len(ids) else 0
         if nn > len(self._cls):
             grow = nn - len(self._cls)
@@ -223,23 +230,20 @@ class FastDAG:
             self._sid = np.concatenate([self._sid, np.zeros(grow, dtype=np.int64)])
             self._first = np.concatenate([self._first, np.full(grow, -1, dtype=np.int64)])
             self._tgt = np.concatenate([self._tgt, np.zeros(grow, dtype=bool)])
+            self._Wn = np.concatenate([self._Wn, np.zeros(grow, dtype=np.int64)])
         self._cls[ids] = z
         self._loc[ids] = base + np.arange(len(ids), dtype=np.int64)
         self._sid[ids] = self._support_ids(z, rows)
         self._tgt[ids] = self._ctarget[z]
+        self._Wn[ids] = rows.sum(axis=1)
 
-    def _lookup(self, z: int, rows: np.ndarray, h: np.ndarray, srt: bool = False
-                ) -> np.ndarray:
-        """Return the node id of every row of class z (-1 when new); exact re-check."""
+    def _lookup(self, z: int, rows: np.ndarray, h: np.ndarray) -> np.ndarray:
+        """Return the node id of every row of class z (-1 when new); exact re-check.
+
+        ``h`` (the rows' hashes) should be sorted for speed (cache-friendly searches).
+        """
         jid = np.full(len(h), -1, dtype=np.int64)
-        if len(h) > 64 and not srt:  # sorted queries: cache-friendly binary searches
-            o = np.argsort(h, kind="stable")
-            got = self._lookup(z, rows[o], h[o], True)
-            jid[o] = got
-            return jid
         for hs, hid in self._chash[z]:
-            if not len(hs):
-                continue
             p = np.searchsorted(hs, h)
             p[p == len(hs)] = 0
             m = hs[p] == h
@@ -282,12 +286,7 @@ class FastDAG:
         return tuple(out)
 
     def _totals(self, ids: np.ndarray) -> np.ndarray:
-        W = np.zeros(len(ids), dtype=np.int64)
-        cls = self._cls[ids]
-        for z in np.unique(cls).tolist():
-            sel = np.nonzero(cls == z)[0]
-            W[sel] = self._rows[z][self._loc[ids[sel]]].sum(axis=1)
-        return W
+        return self._Wn[ids]
 
     def _plan(self, z: int, a: int):
         """Return ``[(z', cols of z', P block (|z| × |z'|)), ...]`` for class z under a."""
@@ -322,11 +321,11 @@ class FastDAG:
         nA = self.nA
         cls = self._cls[ids]
         sid = self._sid[ids]
-        bad = [i for i, s in zip(ids.tolist(), sid.tolist()) if self._sup_allow[s] is None]
-        if bad:
-            u = frozenset(self._sup_states[int(self._sid[bad[0]])])
-            raise RuntimeError(f"belief support {sorted(u)} is not winning: Allow is undefined")
         amask = self._sup_amask[sid]
+        bad = np.nonzero(~amask.any(axis=1))[0]
+        if len(bad):
+            u = frozenset(self._sup_states[int(sid[bad[0]])])
+            raise RuntimeError(f"belief support {sorted(u)} is not winning: Allow is undefined")
         C = np.zeros((m, nA), dtype=np.int64)
         blocks = []  # (a, z2, positions, g, canon rows)
         for z in np.unique(cls).tolist():
@@ -356,12 +355,12 @@ class FastDAG:
         skeys = sorted({(a, self._ctarget[z2], z2) for a, z2, *_ in blocks})
         sidx = {(a, z2): j for j, (a, _, z2) in enumerate(skeys)}
         S = len(skeys)
-        G = np.zeros((m, S), dtype=np.int64)
-        J = np.full((m, S), -1, dtype=np.int64)
+        G = np.zeros((S, m), dtype=np.int64)
+        J = np.full((S, m), -1, dtype=np.int64)
         byz: dict[int, list] = {}
         for a, z2, pa, g, u in blocks:
             j = sidx[(a, z2)]
-            G[pa, j] = g
+            G[j, pa] = g
             byz.setdefault(z2, []).append((j, pa, u))
         n0 = len(self._cls)
         newc = []  # (z2, rows, hashes, minrank, occurrence rows, inverse)
@@ -370,24 +369,32 @@ class FastDAG:
             pos = np.concatenate([pa for _, pa, _ in lst])
             slot = np.concatenate([np.full(len(pa), j, dtype=np.int64) for j, pa, _ in lst])
             h = _hash(rows, self._hkeys[z2])
-            jid = self._lookup(z2, rows, h)
-            new = np.nonzero(jid < 0)[0]
+            o = np.argsort(h)
+            hs, rs = h[o], rows[o]
+            jid_s = self._lookup(z2, rs, hs)
+            new = np.nonzero(jid_s < 0)[0]
             if len(new):
-                rank = pos[new] * S + slot[new]
-                o = np.argsort(rank, kind="stable")
-                hn = h[new][o]
-                uh, inv, first = _group(hn)
-                rn = rows[new][o]
-                reps = rn[first]
+                rank = pos[o[new]] * S + slot[o[new]]
+                hn, rn = hs[new], rs[new]
+                start = np.empty(len(hn), dtype=bool)
+                start[0] = True
+                np.not_equal(hn[1:], hn[:-1], out=start[1:])
+                st = np.nonzero(start)[0]
+                inv = np.cumsum(start) - 1
+                reps = rn[st]
                 if not np.array_equal(reps[inv], rn):
                     raise NeedReference("hash collision")
-            J[pos, slot] = jid
+                newc.append((z2, reps, hn[st], np.minimum.reduceat(rank, st), o[new], inv,
+                             None, pos, slot))
+            jid = np.empty(len(h), dtype=np.int64)
+            jid[o] = jid_s
+            J[slot, pos] = jid
             if len(new):
-                newc.append((z2, reps, uh, rank[o][first], new[o], inv, jid, pos, slot))
+                newc[-1] = newc[-1][:6] + (jid,) + newc[-1][7:]
         # global ids of the new nodes: discovery order = smallest rank
         if newc:
             allrank = np.concatenate([c[3] for c in newc])
-            order = np.argsort(allrank, kind="stable")
+            order = np.argsort(allrank)  # ranks are distinct
             gid = np.empty(len(allrank), dtype=np.int64)
             gid[order] = n0 + np.arange(len(allrank), dtype=np.int64)
             off = 0
@@ -397,7 +404,7 @@ class FastDAG:
                 off += len(reps)
                 jid = jid.copy()
                 jid[newo] = g_ids[inv]
-                J[pos, slot] = jid
+                J[slot, pos] = jid
                 adds.append((z2, reps, uh, g_ids))
         else:
             adds = []
@@ -453,12 +460,8 @@ class FastDAG:
             tix = np.searchsorted(np.array(us, dtype=np.int64), sids)
             E[pos[sel]] = (rows * tv[tix]).sum(axis=1)
 
-    def _E_at(self, li: int, vals: _Vals, pos: np.ndarray) -> np.ndarray:
-        if vals.leaf:
-            self._leaf_E(self._layers[li], vals, pos.reshape(-1))
-        return vals.E[pos]
-
     def _evaluate(self, d: int, r: int, nxt: _Vals) -> _Vals:
+        """R and A of layer d (remaining horizon r) and its (R, A)-optimal actions."""
         lay = self._layers[d]
         m = len(lay.ids)
         dr = self._dpow[r]
@@ -472,54 +475,115 @@ class FastDAG:
         Gr = G.astype(object) if objr else G
         Ga = G.astype(object) if obja else G
         sent_r, sent_a = br + 1, ba + 1
-        R = np.full((m, self.nA), sent_r, dtype=object if objr else np.int64)
+        nA = self.nA
+        R = np.full((nA, m), sent_r, dtype=object if objr else np.int64)
         for a in lay.acts:
             c = lay.lcols[a]
             v = (lay.C[:, a].astype(object) if objr else lay.C[:, a]) * dr
-            if len(c):
-                v = v + (Gr[:, c] * Rn[Jp[:, c]]).sum(axis=1)
-            R[:, a] = np.where(lay.valid[:, a], v, sent_r)
-        best = R.min(axis=1)
-        cand = R == best[:, None]
-        A = np.full((m, self.nA), sent_a, dtype=object if obja else np.int64)
+            if len(c) == 1:
+                v = v + Gr[c[0]] * Rn[Jp[c[0]]]
+            elif len(c):
+                v = v + (Gr[c] * Rn[Jp[c]]).sum(axis=0)
+            R[a] = np.where(lay.valid[:, a], v, sent_r)
+        best = R.min(axis=0)
+        cand = R == best[None, :]
+        A = np.full((nA, m), sent_a, dtype=object if obja else np.int64)
         for a in lay.acts:
             c = lay.lcols[a]
-            if len(c):
-                v = (Ga[:, c] * An[Jp[:, c]]).sum(axis=1)
+            if len(c) == 1:
+                v = Ga[c[0]] * An[Jp[c[0]]]
+            elif len(c):
+                v = (Ga[c] * An[Jp[c]]).sum(axis=0)
             else:
                 v = np.zeros(m, dtype=object if obja else np.int64)
-            A[:, a] = np.where(cand[:, a], v, sent_a)
-        besta = A.min(axis=1)
-        cand2 = A == besta[:, None]
-        act = cand2.argmax(axis=1)
-        multi = np.nonzero(cand2.sum(axis=1) > 1)[0]
-        if len(multi):
-            best_e = np.full(len(multi), None, dtype=object)
-            best_a = act[multi].copy()
-            for a in lay.acts:
-                rows = np.nonzero(cand2[multi, a])[0]
-                if not len(rows):
-                    continue
-                e = self._E_sum(d, nxt, multi[rows], a)
-                for j, x in zip(rows.tolist(), e.tolist()):
-                    if best_e[j] is None or x < best_e[j]:
-                        best_e[j], best_a[j] = x, a
-            act[multi] = best_a
-        E = np.full(m + 1, 0, dtype=object)
+            A[a] = np.where(cand[a], v, sent_a)
+        besta = A.min(axis=0)
+        cand2 = A == besta[None, :]
+        act = cand2.argmax(axis=0)
+        multi = cand2.sum(axis=0) > 1
+        v = _Vals(np.append(best, 0), np.append(besta, 0), np.zeros(m + 1, dtype=object), act)
+        v.have = np.zeros(m + 1, dtype=bool)
+        v.have[m] = True
+        v.cand = cand2 if multi.any() else None
+        v.multi = multi
+        return v
+
+    def _fill_E(self, d: int, pos: np.ndarray) -> None:
+        """Compute E (and the E tie-break of a*) at layer-d positions ``pos``.
+
+        The children's E along every (R, A)-optimal action must be available (or the
+        children are leaves, filled here on demand).
+        """
+        vals = self._vals[d]
+        if vals.leaf:
+            self._leaf_E(self._layers[d], vals, pos)
+            return
+        pos = pos[~vals.have[pos]]
+        if not len(pos):
+            return
+        lay, nxt = self._layers[d], self._vals[d + 1]
+        act = vals.act
+        if vals.cand is not None:
+            mp = pos[vals.multi[pos]]
+            if len(mp):
+                best_e = [None] * len(mp)
+                best_a = act[mp].copy()
+                for a in lay.acts:
+                    rows = np.nonzero(vals.cand[a, mp])[0]
+                    if not len(rows):
+                        continue
+                    e = self._E_sum(d, nxt, mp[rows], a)
+                    for j, x in zip(rows.tolist(), e.tolist()):
+                        if best_e[j] is None or x < best_e[j]:
+                            best_e[j], best_a[j] = x, a
+                act[mp] = best_a
+        pa = act[pos]
         for a in lay.acts:
-            rows = np.nonzero(act == a)[0]
+            rows = pos[pa == a]
             if len(rows):
-                E[rows] = self._E_sum(d, nxt, rows, a)
-        return _Vals(np.append(best, 0), np.append(besta, 0), E, act)
+                vals.E[rows] = self._E_sum(d, nxt, rows, a)
+        vals.have[pos] = True
+
+    def _children(self, d: int, pos: np.ndarray, every: bool) -> np.ndarray:
+        """Positions in layer d+1 of the live children of ``pos`` along a* (with
+        ``every``: along every (R, A)-optimal action, as long as a* is undecided)."""
+        lay, vals = self._layers[d], self._vals[d]
+        Jp = lay.Jpos[:, pos]
+        if every and vals.cand is not None:
+            ok = vals.cand[:, pos][lay.slot_a]
+            und = ~vals.have[pos] & vals.multi[pos]
+            ok &= und[None, :] | (lay.slot_a[:, None] == vals.act[pos][None, :])
+        else:
+            ok = lay.slot_a[:, None] == vals.act[pos][None, :]
+        ok &= lay.slot_live[:, None]
+        ch = _uniq(Jp[ok])
+        return ch[ch < len(self._layers[d + 1].ids)]
+
+    def _resolve(self, pos0: np.ndarray, d0: int = 0) -> None:
+        """E (and a*) on the part of the DAG below ``pos0`` (layer d0) that they depend on."""
+        need = [pos0]
+        for d in range(d0, self.k):
+            need.append(self._children(d, need[-1], True))
+        for d in range(self.k, d0 - 1, -1):
+            self._fill_E(d, need[d - d0])
+
+    def _complete(self) -> None:
+        """E and a* at every node (on demand: certificates, ``vals``, ``to_reference``)."""
+        for d in range(self.k, -1, -1):
+            self._fill_E(d, np.arange(len(self._layers[d].ids), dtype=np.int64))
 
     def _E_sum(self, d: int, nxt: _Vals, rows: np.ndarray, a: int) -> np.ndarray:
         lay = self._layers[d]
         c = lay.lcols[a]
         if not len(c):
             return np.zeros(len(rows), dtype=object)
-        p = lay.Jpos[rows][:, c]
-        e = self._E_at(d + 1, nxt, p)
-        return (lay.G[rows][:, c].astype(object) * e).sum(axis=1)
+        p = lay.Jpos[c][:, rows]
+        if nxt.leaf:
+            self._leaf_E(self._layers[d + 1], nxt, p.reshape(-1))
+        elif not nxt.have[p].all():
+            raise AssertionError("E of a child used before it was computed")
+        e = nxt.E[p]
+        return (lay.G[c][:, rows].astype(object) * e).sum(axis=0)
 
     # -- one step --------------------------------------------------------------------
     def advance(self, deadline: float | None = None, max_beliefs: int | None = None) -> None:
@@ -531,7 +595,7 @@ class FastDAG:
         tab, adds = self._expand(lay)
         skeys, _, _, _, J = tab
         live = np.array([not t for _, t, _ in skeys], dtype=bool)
-        jl = J[:, live]
+        jl = J[live]
         nxt_ids = _uniq(jl[jl >= 0])
         if deadline is not None and time.monotonic() > deadline:
             raise LimitReached("time limit")
@@ -543,7 +607,7 @@ class FastDAG:
         self._commit_tables(lay, tab)
         pmap = np.full(len(self._cls) + 1, len(nxt_ids), dtype=np.int64)
         pmap[nxt_ids] = np.arange(len(nxt_ids), dtype=np.int64)
-        lay.Jpos = pmap[np.where(lay.slot_live[None, :], J, -1)]
+        lay.Jpos = pmap[np.where(lay.slot_live[:, None], J, -1)]
         fresh = nxt_ids[self._first[nxt_ids] < 0]
         self._first[fresh] = k + 1
         nlay = _Layer(nxt_ids, self._totals(nxt_ids))
@@ -565,6 +629,8 @@ class FastDAG:
             raise
         self._vals = vals
         self.k = kk
+        roots = [i for _, i in self.roots if not self._tgt[i]]
+        self._resolve(np.searchsorted(self._layers[0].ids, np.array(roots, dtype=np.int64)))
 
     # -- reference interface ---------------------------------------------------------
     @property
@@ -592,8 +658,8 @@ class FastDAG:
 
     def _val(self, d: int, pos: int) -> tuple:
         v = self._vals[d]
-        if v.leaf and not v.have[pos]:
-            self._leaf_E(self._layers[d], v, np.array([pos]))
+        if not v.have[pos]:
+            self._complete()
         return (int(v.R[pos]), int(v.A[pos]), int(v.E[pos]), int(v.act[pos]))
 
     def _pos(self, d: int, i: int) -> int:
@@ -634,7 +700,7 @@ class FastDAG:
             pos = np.searchsorted(lay.ids, frontier)
             a = self._vals[d].act[pos]
             out.append(dict(zip(frontier.tolist(), a.tolist())))
-            Jf = lay.J[pos]
+            Jf = lay.J[:, pos].T
             mask = (lay.slot_live[None, :] & (lay.slot_a[None, :] == a[:, None]) & (Jf >= 0))
             ch = Jf[mask]
             _, _, first = _group(ch)
@@ -652,7 +718,7 @@ class FastDAG:
             return None
         lay = self._layers[f]
         p = self._pos(f, i)
-        G, J = lay.G[p].tolist(), lay.J[p].tolist()
+        G, J = lay.G[:, p].tolist(), lay.J[:, p].tolist()
         sa, sl = lay.slot_a.tolist(), lay.slot_live.tolist()
         out = []
         for a in range(self.nA):
