@@ -51,6 +51,10 @@ from .beliefs import IntModel, Key, as_fractions, canonical
 from .fastiter import FastDAG, NeedReference
 
 
+ENGINE = "fast"
+"""Default engine of :func:`algorithm1`: ``"fast"`` (fastiter.FastDAG) or ``"reference"``."""
+
+
 class LimitReached(Exception):
     """A time or size limit was hit inside an iteration step (state stays consistent)."""
 
@@ -575,7 +579,7 @@ def _criterion(eps: Fraction, mode: str, t: Fraction, gap_paper: Fraction,
 def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
                time_limit: float | None = None, max_beliefs: int | None = None,
                max_k: int | None = None, progress=None, start: float | None = None,
-               exact_closure: bool = True, engine: str = "fast") -> IterationResult:
+               exact_closure: bool = True, engine: str | None = None) -> IterationResult:
     """Run the paper's Algorithm 1 exactly (k = 1, 2, … until a criterion or a limit).
 
     Stops when α_k·U_allow ≤ ε (``mode="add"``) or ≤ ε·T_k (``"mult"``) — the paper's
@@ -585,13 +589,14 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
     belief MDP reachable under Allow turns out finite it is solved exactly
     (:func:`solve_closed`), which gives lower = upper. Paper: §4.4, Algorithm 1.
 
-    ``engine``: ``"fast"`` (default) builds the DAG with ``fastiter.FastDAG`` (numpy,
+    ``engine``: ``"fast"`` (the default, :data:`ENGINE`) builds the DAG with ``fastiter.FastDAG`` (numpy,
     layer at a time; it hands over to the reference engine whenever an int64 bound or a
     hash check fails), ``"reference"`` with :class:`BeliefDAG`. Both give identical
     node ids, steps, values, strategies and certificates.
     """
     start = time.monotonic() if start is None else start
     deadline = None if time_limit is None else start + time_limit
+    engine = ENGINE if engine is None else engine
     if engine not in ("fast", "reference"):
         raise ValueError(f"unknown engine {engine!r} (fast, reference)")
     dag = None
