@@ -208,6 +208,18 @@ class FastDAG:
             out[j] = sid
         return out[inv]
 
+    def _grow(self, nn: int) -> None:
+        """Extend the per-node arrays to ``nn`` nodes."""
+        grow = nn - len(self._cls)
+        if grow <= 0:
+            return
+        self._cls = np.concatenate([self._cls, np.full(grow, -1, dtype=np.int64)])
+        self._loc = np.concatenate([self._loc, np.zeros(grow, dtype=np.int64)])
+        self._sid = np.concatenate([self._sid, np.zeros(grow, dtype=np.int64)])
+        self._first = np.concatenate([self._first, np.full(grow, -1, dtype=np.int64)])
+        self._tgt = np.concatenate([self._tgt, np.zeros(grow, dtype=bool)])
+        self._Wn = np.concatenate([self._Wn, np.zeros(grow, dtype=np.int64)])
+
     def _append(self, z: int, rows: np.ndarray, hashes: np.ndarray, ids: np.ndarray) -> None:
         """Add new nodes ``ids`` (consecutive from len(nodes)) of class z."""
         base = len(self._rows[z])
@@ -222,15 +234,7 @@ class FastDAG:
             self._chash[z] = [(np.insert(hs, at, hashes), np.insert(hi, at, ids))]
         else:
             self._chash[z] = [(hashes, ids)]
-        nn = int(ids.max()) + 1 if len(ids) else 0
-        if nn > len(self._cls):
-            grow = nn - len(self._cls)
-            self._cls = np.concatenate([self._cls, np.full(grow, -1, dtype=np.int64)])
-            self._loc = np.concatenate([self._loc, np.zeros(grow, dtype=np.int64)])
-            self._sid = np.concatenate([self._sid, np.zeros(grow, dtype=np.int64)])
-            self._first = np.concatenate([self._first, np.full(grow, -1, dtype=np.int64)])
-            self._tgt = np.concatenate([self._tgt, np.zeros(grow, dtype=bool)])
-            self._Wn = np.concatenate([self._Wn, np.zeros(grow, dtype=np.int64)])
+        self._grow(int(ids.max()) + 1 if len(ids) else 0)
         self._cls[ids] = z
         self._loc[ids] = base + np.arange(len(ids), dtype=np.int64)
         self._sid[ids] = self._support_ids(z, rows)
@@ -245,7 +249,7 @@ class FastDAG:
         jid = np.full(len(h), -1, dtype=np.int64)
         for hs, hid in self._chash[z]:
             p = np.searchsorted(hs, h)
-            p[p == len(hs)] = 0
+            np.minimum(p, len(hs) - 1, out=p)
             m = hs[p] == h
             jid[m] = hid[p[m]]
         f = np.nonzero(jid >= 0)[0]
@@ -335,8 +339,10 @@ class FastDAG:
             for a in np.nonzero(am.any(axis=0))[0].tolist():
                 plan, cost = self._plan(z, a)
                 ok = am[:, a]
-                pa = sel[ok]
-                ra = rows[ok]
+                if ok.all():
+                    pa, ra = sel, rows
+                else:
+                    pa, ra = sel[ok], rows[ok]
                 C[pa, a] = ra @ cost
                 for z2, blk in plan:
                     u = ra @ blk
@@ -350,7 +356,8 @@ class FastDAG:
                         u = u // g[:, None]
                     else:
                         u = np.ones_like(u)
-                    blocks.append((a, z2, pa2, g, u))
+                    if len(pa2):
+                        blocks.append((a, z2, pa2, g, u))
         # slots, in the reference's order within a node: action, live before target, z
         skeys = sorted({(a, self._ctarget[z2], z2) for a, z2, *_ in blocks})
         sidx = {(a, z2): j for j, (a, _, z2) in enumerate(skeys)}
@@ -365,9 +372,21 @@ class FastDAG:
         n0 = len(self._cls)
         newc = []  # (z2, rows, hashes, minrank, occurrence rows, inverse)
         for z2, lst in byz.items():
-            rows = np.concatenate([u for _, _, u in lst])
             pos = np.concatenate([pa for _, pa, _ in lst])
             slot = np.concatenate([np.full(len(pa), j, dtype=np.int64) for j, pa, _ in lst])
+            if len(self._cstates[z2]) == 1:  # one possible belief: the point mass
+                one = np.ones((1, 1), dtype=np.int64)
+                h1 = _hash(one, self._hkeys[z2])
+                j1 = int(self._lookup(z2, one, h1)[0])
+                if j1 >= 0:
+                    J[slot, pos] = j1
+                else:
+                    jid = np.full(len(pos), -1, dtype=np.int64)
+                    newc.append((z2, one, h1, np.array([(pos * S + slot).min()]),
+                                 np.arange(len(pos)), np.zeros(len(pos), dtype=np.int64),
+                                 jid, pos, slot))
+                continue
+            rows = np.concatenate([u for _, _, u in lst])
             h = _hash(rows, self._hkeys[z2])
             o = np.argsort(h)
             hs, rs = h[o], rows[o]
@@ -388,9 +407,10 @@ class FastDAG:
                              None, pos, slot))
             jid = np.empty(len(h), dtype=np.int64)
             jid[o] = jid_s
-            J[slot, pos] = jid
             if len(new):
                 newc[-1] = newc[-1][:6] + (jid,) + newc[-1][7:]
+            else:
+                J[slot, pos] = jid
         # global ids of the new nodes: discovery order = smallest rank
         if newc:
             allrank = np.concatenate([c[3] for c in newc])
@@ -402,7 +422,6 @@ class FastDAG:
             for z2, reps, uh, _, newo, inv, jid, pos, slot in newc:
                 g_ids = gid[off:off + len(reps)]
                 off += len(reps)
-                jid = jid.copy()
                 jid[newo] = g_ids[inv]
                 J[slot, pos] = jid
                 adds.append((z2, reps, uh, g_ids))
@@ -595,13 +614,16 @@ class FastDAG:
         tab, adds = self._expand(lay)
         skeys, _, _, _, J = tab
         live = np.array([not t for _, t, _ in skeys], dtype=bool)
-        jl = J[live]
-        nxt_ids = _uniq(jl[jl >= 0])
+        mark = np.zeros(len(self._cls) + sum(len(a[3]) for a in adds) + 1, dtype=bool)
+        mark[J[live]] = True  # -1 marks the last (spare) entry
+        mark[-1] = False
+        nxt_ids = np.nonzero(mark)[0]
         if deadline is not None and time.monotonic() > deadline:
             raise LimitReached("time limit")
         if max_beliefs is not None and self.n_beliefs + len(nxt_ids) > max_beliefs:
             raise LimitReached("belief limit")
         # commit the structure
+        self._grow(len(self._cls) + sum(len(a[3]) for a in adds))
         for z2, reps, uh, g_ids in adds:
             self._append(z2, reps, uh, g_ids)
         self._commit_tables(lay, tab)
