@@ -215,7 +215,7 @@ class FastDAG:
             return
         self._cls = np.concatenate([self._cls, np.full(grow, -1, dtype=np.int64)])
         self._loc = np.concatenate([self._loc, np.zeros(grow, dtype=np.int64)])
-        self._sid = np.concatenate([self._sid, np.zeros(grow, dtype=np.int64)])
+        self._sid = np.concatenate([self._sid, np.full(grow, -1, dtype=np.int64)])
         self._first = np.concatenate([self._first, np.full(grow, -1, dtype=np.int64)])
         self._tgt = np.concatenate([self._tgt, np.zeros(grow, dtype=bool)])
         self._Wn = np.concatenate([self._Wn, np.zeros(grow, dtype=np.int64)])
@@ -228,18 +228,25 @@ class FastDAG:
         if len(hashes) > 1 and not np.all(hashes[1:] > hashes[:-1]):
             o = np.argsort(hashes)
             hashes, ids = hashes[o], ids[o]
-        if self._chash[z]:  # one sorted array per class: merge
-            hs, hi = self._chash[z][0]
-            at = np.searchsorted(hs, hashes)
-            self._chash[z] = [(np.insert(hs, at, hashes), np.insert(hi, at, ids))]
-        else:
-            self._chash[z] = [(hashes, ids)]
+        self._chash[z].append((hashes, ids))  # merged by the next lookup
         self._grow(int(ids.max()) + 1 if len(ids) else 0)
         self._cls[ids] = z
         self._loc[ids] = base + np.arange(len(ids), dtype=np.int64)
-        self._sid[ids] = self._support_ids(z, rows)
         self._tgt[ids] = self._ctarget[z]
         self._Wn[ids] = rows.sum(axis=1)
+
+    def _sids(self, ids: np.ndarray) -> np.ndarray:
+        """Support ids of nodes (computed on first use)."""
+        sid = self._sid[ids]
+        miss = sid < 0
+        if miss.any():
+            mi = ids[miss]
+            cls = self._cls[mi]
+            for z in _uniq(cls).tolist():
+                sel = mi[cls == z]
+                self._sid[sel] = self._support_ids(z, self._rows[z][self._loc[sel]])
+            sid = self._sid[ids]
+        return sid
 
     def _lookup(self, z: int, rows: np.ndarray, h: np.ndarray) -> np.ndarray:
         """Return the node id of every row of class z (-1 when new); exact re-check.
@@ -247,7 +254,13 @@ class FastDAG:
         ``h`` (the rows' hashes) should be sorted for speed (cache-friendly searches).
         """
         jid = np.full(len(h), -1, dtype=np.int64)
-        for hs, hid in self._chash[z]:
+        ch = self._chash[z]
+        while len(ch) > 1:  # one sorted array per class
+            hs, hi = ch[0]
+            h2, i2 = ch.pop()
+            at = np.searchsorted(hs, h2)
+            ch[0] = (np.insert(hs, at, h2), np.insert(hi, at, i2))
+        for hs, hid in ch:
             p = np.searchsorted(hs, h)
             np.minimum(p, len(hs) - 1, out=p)
             m = hs[p] == h
@@ -324,7 +337,7 @@ class FastDAG:
             raise NeedReference("weights too large for int64")
         nA = self.nA
         cls = self._cls[ids]
-        sid = self._sid[ids]
+        sid = self._sids(ids)
         amask = self._sup_amask[sid]
         bad = np.nonzero(~amask.any(axis=1))[0]
         if len(bad):
@@ -463,7 +476,7 @@ class FastDAG:
             sel = np.nonzero(cls == z)[0]
             nid = ids[sel]
             rows = self._rows[z][self._loc[nid]].astype(object)
-            sids = self._sid[nid]
+            sids = self._sids(nid)
             us = _uniq(sids).tolist()
             tv = np.empty((len(us), rows.shape[1]), dtype=object)
             for j, s in enumerate(us):
@@ -499,7 +512,9 @@ class FastDAG:
         for a in lay.acts:
             c = lay.lcols[a]
             v = (lay.C[:, a].astype(object) if objr else lay.C[:, a]) * dr
-            if len(c) == 1:
+            if nxt.leaf:  # R_0 = 0
+                pass
+            elif len(c) == 1:
                 v = v + Gr[c[0]] * Rn[Jp[c[0]]]
             elif len(c):
                 v = v + (Gr[c] * Rn[Jp[c]]).sum(axis=0)
@@ -629,7 +644,7 @@ class FastDAG:
         self._commit_tables(lay, tab)
         pmap = np.full(len(self._cls) + 1, len(nxt_ids), dtype=np.int64)
         pmap[nxt_ids] = np.arange(len(nxt_ids), dtype=np.int64)
-        lay.Jpos = pmap[np.where(lay.slot_live[:, None], J, -1)]
+        lay.Jpos = pmap[J]  # target children and missing slots: the spare position
         fresh = nxt_ids[self._first[nxt_ids] < 0]
         self._first[fresh] = k + 1
         nlay = _Layer(nxt_ids, self._totals(nxt_ids))
