@@ -249,7 +249,8 @@ class FastDAG:
         return sid
 
     def _lookup(self, z: int, rows: np.ndarray, h: np.ndarray) -> np.ndarray:
-        """Return the node id of every row of class z (-1 when new); exact re-check.
+        """Return the node id of every row of class z (-1 when new); exact re-check
+        (the caller's when ``rows`` is None).
 
         ``h`` (the rows' hashes) should be sorted for speed (cache-friendly searches).
         """
@@ -265,9 +266,10 @@ class FastDAG:
             np.minimum(p, len(hs) - 1, out=p)
             m = hs[p] == h
             jid[m] = hid[p[m]]
-        f = np.nonzero(jid >= 0)[0]
-        if len(f) and not np.array_equal(self._rows[z][self._loc[jid[f]]], rows[f]):
-            raise NeedReference("hash collision")
+        if rows is not None:
+            f = np.nonzero(jid >= 0)[0]
+            if len(f) and not np.array_equal(self._rows[z][self._loc[jid[f]]], rows[f]):
+                raise NeedReference("hash collision")
         return jid
 
     def _node_of_key(self, key: Key, create: bool = False) -> int | None:
@@ -402,12 +404,17 @@ class FastDAG:
             rows = np.concatenate([u for _, _, u in lst])
             h = _hash(rows, self._hkeys[z2])
             o = np.argsort(h)
-            hs, rs = h[o], rows[o]
-            jid_s = self._lookup(z2, rs, hs)
-            new = np.nonzero(jid_s < 0)[0]
+            hs = h[o]
+            jid_s = self._lookup(z2, None, hs)
+            isnew = jid_s < 0
+            f = np.nonzero(~isnew)[0]
+            if len(f) and not np.array_equal(self._rows[z2][self._loc[jid_s[f]]], rows[o[f]]):
+                raise NeedReference("hash collision")
+            new = np.nonzero(isnew)[0]
             if len(new):
-                rank = pos[o[new]] * S + slot[o[new]]
-                hn, rn = hs[new], rs[new]
+                on = o[new]
+                rank = pos[on] * S + slot[on]
+                hn, rn = hs[new], rows[on]
                 start = np.empty(len(hn), dtype=bool)
                 start[0] = True
                 np.not_equal(hn[1:], hn[:-1], out=start[1:])
@@ -611,13 +618,13 @@ class FastDAG:
         c = lay.lcols[a]
         if not len(c):
             return np.zeros(len(rows), dtype=object)
-        p = lay.Jpos[c][:, rows]
+        p = lay.Jpos[np.ix_(c, rows)]
         if nxt.leaf:
             self._leaf_E(self._layers[d + 1], nxt, p.reshape(-1))
         elif not nxt.have[p].all():
             raise AssertionError("E of a child used before it was computed")
         e = nxt.E[p]
-        return (lay.G[c][:, rows].astype(object) * e).sum(axis=0)
+        return (lay.G[np.ix_(c, rows)].astype(object) * e).sum(axis=0)
 
     # -- one step --------------------------------------------------------------------
     def advance(self, deadline: float | None = None, max_beliefs: int | None = None) -> None:
