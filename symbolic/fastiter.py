@@ -225,10 +225,11 @@ class FastDAG:
         base = len(self._rows[z])
         self._rows[z] = np.concatenate([self._rows[z], rows])
         self._cgid[z] = np.concatenate([self._cgid[z], ids])
-        if len(hashes) > 1 and not np.all(hashes[1:] > hashes[:-1]):
-            o = np.argsort(hashes)
-            hashes, ids = hashes[o], ids[o]
-        self._chash[z].append((hashes, ids))  # merged by the next lookup
+        hs, hi = hashes, ids
+        if len(hs) > 1 and not np.all(hs[1:] > hs[:-1]):
+            o = np.argsort(hs)
+            hs, hi = hs[o], hi[o]
+        self._chash[z].append((hs, hi))  # merged by the next lookup
         self._grow(int(ids.max()) + 1 if len(ids) else 0)
         self._cls[ids] = z
         self._loc[ids] = base + np.arange(len(ids), dtype=np.int64)
@@ -649,30 +650,101 @@ class FastDAG:
         for z2, reps, uh, g_ids in adds:
             self._append(z2, reps, uh, g_ids)
         self._commit_tables(lay, tab)
-        pmap = np.full(len(self._cls) + 1, len(nxt_ids), dtype=np.int64)
-        pmap[nxt_ids] = np.arange(len(nxt_ids), dtype=np.int64)
-        lay.Jpos = pmap[J]  # target children and missing slots: the spare position
+        self._set_jpos(lay, nxt_ids)
         fresh = nxt_ids[self._first[nxt_ids] < 0]
         self._first[fresh] = k + 1
         nlay = _Layer(nxt_ids, self._totals(nxt_ids))
         kk = k + 1
         while len(self._dpow) <= kk:
             self._dpow.append(self._dpow[-1] * self.D)
-        layers = self._layers + [nlay]
         old_layers = self._layers
-        self._layers = layers
+        self._layers = self._layers + [nlay]
         try:
-            vals: list = [None] * (kk + 1)
-            vals[kk] = self._leaf_vals(nlay)
-            for d in range(kk - 1, -1, -1):
-                vals[d] = self._evaluate(d, kk - d, vals[d + 1])
-                if deadline is not None and time.monotonic() > deadline:
-                    raise LimitReached("time limit")
+            vals = self._evaluate_all(kk, deadline)
         except BaseException:
             self._layers = old_layers
             raise
         self._vals = vals
         self.k = kk
+        self._resolve_roots()
+
+    @classmethod
+    def from_reference(cls, ref) -> "FastDAG":
+        """Return a FastDAG with the state of the reference ``BeliefDAG`` ``ref``.
+
+        Same node ids (inserted in id order), layers and values; the expansion tables
+        of layers 0..k−1 are recomputed (every child must already exist). Raises
+        :class:`NeedReference` when the fast engine cannot represent the state.
+        """
+
+        class _Allow:
+            allow = ref.allow
+
+        fd = cls(ref.problem, _Allow, ref.chain)
+        if fd.roots != tuple(ref.roots):
+            raise NeedReference("roots differ")
+        n0, nodes = len(fd._cls), ref.nodes
+        obs = fd.problem.obs
+        byz: dict[int, tuple[list, list]] = {}
+        for i in range(n0, len(nodes)):
+            key = nodes[i]
+            z = obs[key[0]]
+            row = [0] * len(fd._cstates[z])
+            for s_, w in zip(key[0::2], key[1::2]):
+                if w >= LIM:
+                    raise NeedReference("weights too large for int64")
+                row[int(fd._cpos[s_])] = w
+            got = byz.setdefault(z, ([], []))
+            got[0].append(i)
+            got[1].append(row)
+        fd._grow(len(nodes))
+        for z, (ids, rows) in byz.items():
+            ids = np.array(ids, dtype=np.int64)
+            rows = np.array(rows, dtype=np.int64).reshape(len(ids), len(fd._cstates[z]))
+            h = _hash(rows, fd._hkeys[z])
+            o = np.argsort(h)
+            hs = h[o]
+            if (len(hs) > 1 and not np.all(hs[1:] > hs[:-1])) or (fd._lookup(z, None, hs) >= 0).any():
+                raise NeedReference("hash collision")
+            fd._append(z, rows, h, ids)
+        k = ref.k
+        fd._layers = []
+        for d in range(k + 1):
+            ids = np.array(ref.layers[d], dtype=np.int64)
+            fresh = ids[fd._first[ids] < 0]
+            fd._first[fresh] = d
+            fd._layers.append(_Layer(ids, fd._totals(ids)))
+        for d in range(k):
+            lay = fd._layers[d]
+            tab, adds = fd._expand(lay)
+            if adds:
+                raise NeedReference("reference DAG without every child")
+            fd._commit_tables(lay, tab)
+            fd._set_jpos(lay, fd._layers[d + 1].ids)
+        while len(fd._dpow) <= k:
+            fd._dpow.append(fd._dpow[-1] * fd.D)
+        fd._vals = fd._evaluate_all(k)
+        fd.k = k
+        fd._resolve_roots()
+        return fd
+
+    def _set_jpos(self, lay: _Layer, nxt_ids: np.ndarray) -> None:
+        pmap = np.full(len(self._cls) + 1, len(nxt_ids), dtype=np.int64)
+        pmap[nxt_ids] = np.arange(len(nxt_ids), dtype=np.int64)
+        lay.Jpos = pmap[lay.J]  # target children and missing slots: the spare position
+
+    def _evaluate_all(self, kk: int, deadline: float | None = None) -> list:
+        from .iteration import LimitReached
+
+        vals: list = [None] * (kk + 1)
+        vals[kk] = self._leaf_vals(self._layers[kk])
+        for d in range(kk - 1, -1, -1):
+            vals[d] = self._evaluate(d, kk - d, vals[d + 1])
+            if deadline is not None and time.monotonic() > deadline:
+                raise LimitReached("time limit")
+        return vals
+
+    def _resolve_roots(self) -> None:
         roots = [i for _, i in self.roots if not self._tgt[i]]
         self._resolve(np.searchsorted(self._layers[0].ids, np.array(roots, dtype=np.int64)))
 

@@ -53,6 +53,9 @@ from .fastiter import FastDAG, NeedReference
 
 ENGINE = "fast"
 """Default engine of :func:`algorithm1`: ``"fast"`` (fastiter.FastDAG) or ``"reference"``."""
+FAST_FROM = 1000
+"""With the fast engine, the reference one runs while the frontier layer has fewer
+beliefs than this (numpy's per-call overhead dominates on small layers)."""
 
 
 class LimitReached(Exception):
@@ -589,10 +592,12 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
     belief MDP reachable under Allow turns out finite it is solved exactly
     (:func:`solve_closed`), which gives lower = upper. Paper: §4.4, Algorithm 1.
 
-    ``engine``: ``"fast"`` (the default, :data:`ENGINE`) builds the DAG with ``fastiter.FastDAG`` (numpy,
-    layer at a time; it hands over to the reference engine whenever an int64 bound or a
-    hash check fails), ``"reference"`` with :class:`BeliefDAG`. Both give identical
-    node ids, steps, values, strategies and certificates.
+    ``engine``: ``"fast"`` (the default, :data:`ENGINE`) starts with :class:`BeliefDAG`
+    and moves to ``fastiter.FastDAG`` (numpy, a layer at a time) once the frontier layer
+    reaches :data:`FAST_FROM` beliefs; the fast engine hands back to the reference one
+    for good whenever an int64 bound or a hash check fails. ``"reference"``: only
+    :class:`BeliefDAG`. Both give identical node ids, steps, values, strategies and
+    certificates.
     """
     start = time.monotonic() if start is None else start
     deadline = None if time_limit is None else start + time_limit
@@ -600,11 +605,12 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
     if engine not in ("fast", "reference"):
         raise ValueError(f"unknown engine {engine!r} (fast, reference)")
     dag = None
-    if engine == "fast":
+    fast = engine == "fast"  # False once the fast engine handed over for good
+    if fast and FAST_FROM <= 0:
         try:
             dag = FastDAG(problem, win, chain)
         except NeedReference:
-            dag = None
+            fast = False
     if dag is None:
         dag = BeliefDAG(problem, win, chain)
     u_allow = chain.u_allow
@@ -626,11 +632,16 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
         if max_k is not None and dag.k >= max_k:
             reason = "horizon limit"
             break
+        if fast and isinstance(dag, BeliefDAG) and len(dag.layers[dag.k]) >= FAST_FROM:
+            try:
+                dag = FastDAG.from_reference(dag)
+            except NeedReference:
+                fast = False
         try:
             try:
                 dag.advance(deadline, max_beliefs)
             except NeedReference:  # the fast engine hands over to the reference one
-                dag = dag.to_reference()
+                dag, fast = dag.to_reference(), False
                 dag.advance(deadline, max_beliefs)
         except LimitReached as e:
             reason = e.reason

@@ -63,17 +63,33 @@ def _summary(res) -> dict:
     return out
 
 
-def both(problem, win=None, chain=None, dag=True, **kw):
-    """Run both engines; assert identical results; return the fast run."""
+def both(problem, win=None, chain=None, dag=True, guards=True, **kw):
+    """Run the reference engine, the fast one from the start and the fast one taking over
+    from the reference one at small layers; assert identical results; return the second."""
     if win is None:
         win, chain = _prep(problem)
     eps = kw.pop("eps", F(1, 10))
     ref = algorithm1(problem, win, chain, eps, engine="reference", **kw)
-    fast = algorithm1(problem, win, chain, eps, engine="fast", **kw)
-    assert _summary(fast) == _summary(ref)
-    if dag:
-        assert _dag_state(fast.dag) == _dag_state(ref.dag)
-    return fast
+    saved = iteration.FAST_FROM
+    out = []
+    try:
+        for start in (0, 3):
+            iteration.FAST_FROM = start
+            fast = algorithm1(problem, win, chain, eps, engine="fast", **kw)
+            assert _summary(fast) == _summary(ref)
+            if dag:
+                assert _dag_state(fast.dag) == _dag_state(ref.dag)
+            out.append(fast)
+            # Unless an int64 bound or the hash fails (``guards=False``), the fast engine
+            # is really used: from the start, or once a frontier layer has 3 beliefs.
+            switched = start == 0 or any(len(x) >= 3 for x in ref.dag.layers[:-1])
+            big = max(w for key in ref.dag.nodes for w in key[1::2])
+            small = big * ref.dag.D * max(1, ref.dag.im.L) * 1000 < fastiter.LIM
+            if guards and ref.history and switched and small:
+                assert isinstance(fast.dag, fastiter.FastDAG)
+    finally:
+        iteration.FAST_FROM = saved
+    return out[0]
 
 
 @settings(max_examples=50, deadline=None,
@@ -128,7 +144,7 @@ def test_small_int64_limit(monkeypatch, lim):
     """Object arrays where the bounds exceed the limit, hand-over where the update would."""
     monkeypatch.setattr(fastiter, "LIM", lim)
     for problem, k, over in [(grid(True), 5, True), (grid(), 4, True), (fig3(), 8, False)]:
-        res = both(problem, max_k=k, exact_closure=False)
+        res = both(problem, max_k=k, exact_closure=False, guards=False)
         if lim == 2 ** 12:  # 50^2 > 2^12 / 2: the grid hands over at k = 2
             assert isinstance(res.dag, iteration.BeliefDAG) == over
 
@@ -140,7 +156,7 @@ def test_hash_collisions_hand_over(monkeypatch):
         return np.zeros(len(rows), dtype=np.uint64)
 
     monkeypatch.setattr(fastiter, "_hash", constant)
-    res = both(grid(True), max_k=4, exact_closure=False)
+    res = both(grid(True), max_k=4, exact_closure=False, guards=False)
     assert isinstance(res.dag, iteration.BeliefDAG)
 
 
@@ -165,6 +181,7 @@ def test_certificates_identical(monkeypatch, name, reward, closure):
     path = MODELS / f"{name}.prism"
     prop = f'R{{"{reward}"}}min=? [F "goal"]'
     certs = []
+    monkeypatch.setattr(iteration, "FAST_FROM", 0)
     for engine in ("reference", "fast"):
         monkeypatch.setattr(iteration, "ENGINE", engine)
         res = api.solve(load_model(path), prop, exact_closure=closure, max_k=4)
