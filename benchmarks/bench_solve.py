@@ -1,6 +1,7 @@
 """Run the paper's Table 1 rows we have models for and write our section of RESULTS.md.
 
-    python benchmarks/bench_solve.py [--repeat 3] [--grid-k 10] [--no-write]
+    python benchmarks/bench_solve.py [--repeat 3] [--grid-k 10] [--only NAME]
+                                     [--engine fast|reference] [--no-write]
 
 For every row (model in ``models/``, reward structure = the paper's cost setting):
 
@@ -12,7 +13,10 @@ For every row (model in ``models/``, reward structure = the paper's cost setting
   not fire by then (the grid: α_k·U_allow stays ≫ ε·T_k, DESIGN §1); its k, bounds and time;
 * ``σ_allow`` — time of the almost-sure analysis (explicit sets) plus the σ_allow chain.
 
-Paper numbers are Table 1 of the paper (exact method, ε = 0.1).
+Paper numbers are Table 1 of the paper (exact method, ε = 0.1). ``--engine`` picks the
+belief-DAG engine of Algorithm 1 (``symbolic/iteration.py``: ``fast``, the default, is
+``symbolic/fastiter.py`` once a layer is large; ``reference`` the pure-Python one; both give
+identical results). ``--only`` and ``--no-write`` print the table instead of writing it.
 Writes the part of ``benchmarks/RESULTS.md`` between ``<!-- solve:begin -->`` and
 ``<!-- solve:end -->`` (creating the file or the markers if missing).
 """
@@ -68,8 +72,11 @@ def _timed(fn, repeat: int):
     return res, statistics.median(walls), statistics.median(cpus)
 
 
-def run(repeat: int, grid_k: int | None, only: str | None):
+def run(repeat: int, grid_k: int | None, only: str | None, engine: str = "fast"):
     from surecost import api
+    from surecost.symbolic import iteration
+
+    iteration.ENGINE = engine
     from surecost.grammar.explicit import make_problem
     from surecost.grammar.loader import load_model
     from surecost.grammar.properties import parse_property
@@ -109,14 +116,14 @@ def run(repeat: int, grid_k: int | None, only: str | None):
     return out
 
 
-def section(rows, repeat: int) -> str:
+def section(rows, repeat: int, engine: str = "fast") -> str:
     lines = [
         BEGIN,
         "## `surecost solve` on the paper's Table 1 rows (`benchmarks/bench_solve.py`)",
         "",
         f"Median of {repeat} runs after a warm-up, model parsing excluded; wall time (CPU "
         "time in parentheses) on a 2-core machine shared with other jobs, Python "
-        f"{platform.python_version()}. Bounds are exact rationals (shown as decimals when "
+        f"{platform.python_version()}, belief-DAG engine `{engine}`. Bounds are exact rationals (shown as decimals when "
         "long). *surecost*: the default solver (Algorithm 1, plus the exact solution of the "
         "belief MDP restricted to Allow once it turns out finite, which gives lower = upper). "
         "*paper rule*: Algorithm 1 alone, stopped by α_k·U_allow ≤ 0.1·T_k; on the grid the "
@@ -147,9 +154,11 @@ def section(rows, repeat: int) -> str:
         "Speed-up = paper time / surecost CPU time (the default solver; CPU time because "
         "the machine is shared — wall time is in the same column). On the grid rows the "
         "time is for k = 1..6 and 1..10 (the paper's iteration counts), where the paper's "
-        "rule has not fired for us: the exact belief tree grows about 4× per step (466k "
-        "beliefs at k = 10), so the {1,2} row is not 10× faster. Our |S| counts the model's "
-        "reachable states and |Z| the target-refined observations.",
+        "rule has not fired for us: the exact belief DAG grows about 4× per step (466k "
+        "beliefs at k = 10); from a frontier of 1000 beliefs on, Algorithm 1 expands and "
+        "evaluates a whole layer at once in numpy (`symbolic/fastiter.py`, exact int64 "
+        "with a-priori overflow bounds, Python integers where they fail). Our |S| counts "
+        "the model's reachable states and |Z| the target-refined observations.",
         END,
     ]
     return "\n".join(lines)
@@ -175,11 +184,13 @@ def main(argv=None) -> int:
     ap.add_argument("--grid-k", type=int, default=None,
                     help="horizon of the grid rows (default: the paper's k, 6 and 10)")
     ap.add_argument("--only", help="only rows whose model name contains this")
+    ap.add_argument("--engine", choices=("fast", "reference"), default="fast",
+                    help="belief-DAG engine of Algorithm 1 (identical results)")
     ap.add_argument("--no-write", action="store_true")
     args = ap.parse_args(argv)
-    rows = run(args.repeat, args.grid_k, args.only)
-    text = section(rows, args.repeat)
-    if args.no_write or args.only:
+    rows = run(args.repeat, args.grid_k, args.only, args.engine)
+    text = section(rows, args.repeat, args.engine)
+    if args.no_write or args.only or args.engine != "fast":
         print(text)
     else:
         write(text)

@@ -33,9 +33,10 @@ strategy export and the exact closure.
 
 from __future__ import annotations
 
+import itertools
 import time
 from fractions import Fraction
-from math import lcm
+from math import gcd, lcm
 
 import numpy as np
 
@@ -83,6 +84,27 @@ def _group(x: np.ndarray):
     inv = np.empty(len(x), dtype=np.int64)
     inv[o] = grp
     return s[keep], inv, o[keep]
+
+
+def _det(m: list[list[int]]) -> int:
+    """Exact determinant of a small integer matrix (Bareiss, fraction-free)."""
+    a = [row[:] for row in m]
+    n = len(a)
+    sign, prev = 1, 1
+    for k in range(n - 1):
+        if a[k][k] == 0:
+            for i in range(k + 1, n):
+                if a[i][k]:
+                    a[k], a[i] = a[i], a[k]
+                    sign = -sign
+                    break
+            else:
+                return 0
+        for i in range(k + 1, n):
+            for j in range(k + 1, n):
+                a[i][j] = (a[i][j] * a[k][k] - a[i][k] * a[k][j]) // prev
+        prev = a[k][k]
+    return sign * a[n - 1][n - 1] if n else 1
 
 
 def _gcd_rows(block: np.ndarray) -> np.ndarray:
@@ -150,6 +172,7 @@ class FastDAG:
         self._hkeys = [rng.integers(1, 1 << 63, size=len(m), dtype=np.uint64) | np.uint64(1)
                        for m in members]
         self._plans: dict = {}
+        self._gbound: dict = {}
         # node store
         self._rows = [np.zeros((0, len(m)), dtype=np.int64) for m in members]
         self._cgid = [np.zeros(0, dtype=np.int64) for _ in members]
@@ -331,6 +354,38 @@ class FastDAG:
         got = self._plans[key] = (out, cost)
         return got
 
+    def _gcd_bound(self, sid: int, z: int, a: int, z2: int, blk: np.ndarray) -> int:
+        """Return d with gcd(u) | d for every update u = w·B of a canonical w (0: none).
+
+        B = the rows of ``blk`` for the support's states. For a |S|×|S| minor M of B,
+        det(M)·w = u_M·adj(M), so gcd(u) divides det(M)·gcd(w) = det(M) (w is coprime).
+        d = gcd of the first nonzero maximal minors; 0 (no bound: plain Euclid) when none
+        is found among the first few or d does not fit in int64.
+        """
+        key = (sid, a, z2)
+        got = self._gbound.get(key)
+        if got is not None:
+            return got
+        cs = self._cpos[list(self._sup_states[sid])].tolist()
+        B = blk[cs].tolist()
+        n = len(B)
+        cols = [c for c in range(len(B[0])) if any(r[c] for r in B)]
+        d = 0
+        tried = 0
+        for pick in itertools.combinations(cols, n):
+            det = _det([[r[c] for c in pick] for r in B])
+            if det:
+                d = gcd(d, det)
+                if d == 1:
+                    break
+            tried += 1
+            if tried >= 24:
+                break
+        if d >= LIM:
+            d = 0
+        self._gbound[key] = d
+        return d
+
     # -- expansion -------------------------------------------------------------------
     def _expand(self, lay: _Layer):
         """Expand a layer: return (tables, new nodes, next layer) without committing."""
@@ -352,17 +407,27 @@ class FastDAG:
             sel = np.nonzero(cls == z)[0]
             rows = self._rows[z][self._loc[ids[sel]]]
             am = amask[sel]
+            sz = sid[sel]
+            us = _uniq(sz)
+            spos = np.searchsorted(us, sz)
             for a in np.nonzero(am.any(axis=0))[0].tolist():
                 plan, cost = self._plan(z, a)
                 ok = am[:, a]
                 if ok.all():
-                    pa, ra = sel, rows
+                    pa, ra, sa = sel, rows, spos
                 else:
-                    pa, ra = sel[ok], rows[ok]
+                    pa, ra, sa = sel[ok], rows[ok], spos[ok]
                 C[pa, a] = ra @ cost
                 for z2, blk in plan:
                     u = ra @ blk
-                    g = _gcd_rows(u)
+                    if u.shape[1] > 1:  # gcd(d, u...) with d a multiple of gcd(u) (or 0)
+                        dv = np.array([self._gcd_bound(s, z, a, z2, blk) for s in us.tolist()],
+                                      dtype=np.int64)
+                        g = dv[sa]
+                        for c in range(u.shape[1]):
+                            np.gcd(g, u[:, c], out=g)
+                    else:
+                        g = u[:, 0].copy()
                     pr = g > 0
                     if not pr.all():
                         pa2, u, g = pa[pr], u[pr], g[pr]
