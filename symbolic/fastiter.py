@@ -354,8 +354,10 @@ class FastDAG:
         got = self._plans[key] = (out, cost)
         return got
 
-    def _gcd_bound(self, sid: int, z: int, a: int, z2: int, blk: np.ndarray) -> int:
-        """Return d with gcd(u) | d for every update u = w·B of a canonical w (0: none).
+    def _gcd_bound(self, sid: int, z: int, a: int, z2: int, blk: np.ndarray
+                   ) -> tuple[bool, int]:
+        """Return (z2 reachable, d) for beliefs with support ``sid`` in class z under a:
+        gcd(u) | d for every update u = w·B of a canonical w (d = 0: no bound).
 
         B = the rows of ``blk`` for the support's states. For a |S|×|S| minor M of B,
         det(M)·w = u_M·adj(M), so gcd(u) divides det(M)·gcd(w) = det(M) (w is coprime).
@@ -370,6 +372,9 @@ class FastDAG:
         B = blk[cs].tolist()
         n = len(B)
         cols = [c for c in range(len(B[0])) if any(r[c] for r in B)]
+        if not cols:
+            got = self._gbound[key] = (False, 0)
+            return got
         d = 0
         tried = 0
         for pick in itertools.combinations(cols, n):
@@ -383,8 +388,8 @@ class FastDAG:
                 break
         if d >= LIM:
             d = 0
-        self._gbound[key] = d
-        return d
+        got = self._gbound[key] = (True, d)
+        return got
 
     # -- expansion -------------------------------------------------------------------
     def _expand(self, lay: _Layer):
@@ -419,23 +424,22 @@ class FastDAG:
                     pa, ra, sa = sel[ok], rows[ok], spos[ok]
                 C[pa, a] = ra @ cost
                 for z2, blk in plan:
-                    u = ra @ blk
+                    info = [self._gcd_bound(s_, z, a, z2, blk) for s_ in us.tolist()]
+                    rv = np.array([r_ for r_, _ in info], dtype=bool)
+                    if not rv.any():
+                        continue
+                    pa2, ra2, sa2 = pa, ra, sa
+                    if not rv.all():  # supports that cannot reach z2
+                        keep = rv[sa]
+                        pa2, ra2, sa2 = pa[keep], ra[keep], sa[keep]
+                    u = ra2 @ blk
                     if u.shape[1] > 1:  # gcd(d, u...) with d a multiple of gcd(u) (or 0)
-                        dv = np.array([self._gcd_bound(s, z, a, z2, blk) for s in us.tolist()],
-                                      dtype=np.int64)
-                        g = dv[sa]
+                        g = np.array([d_ for _, d_ in info], dtype=np.int64)[sa2]
                         for c in range(u.shape[1]):
                             np.gcd(g, u[:, c], out=g)
-                    else:
-                        g = u[:, 0].copy()
-                    pr = g > 0
-                    if not pr.all():
-                        pa2, u, g = pa[pr], u[pr], g[pr]
-                    else:
-                        pa2 = pa
-                    if u.shape[1] > 1:
                         u = u // g[:, None]
                     else:
+                        g = u[:, 0].copy()
                         u = np.ones_like(u)
                     if len(pa2):
                         blocks.append((a, z2, pa2, g, u))
@@ -477,9 +481,10 @@ class FastDAG:
             if len(f) and not np.array_equal(self._rows[z2][self._loc[jid_s[f]]], rows[o[f]]):
                 raise NeedReference("hash collision")
             new = np.nonzero(isnew)[0]
+            pos_s, slot_s = pos[o], slot[o]
             if len(new):
                 on = o[new]
-                rank = pos[on] * S + slot[on]
+                rank = pos_s[new] * S + slot_s[new]
                 hn, rn = hs[new], rows[on]
                 start = np.empty(len(hn), dtype=bool)
                 start[0] = True
@@ -489,14 +494,10 @@ class FastDAG:
                 reps = rn[st]
                 if not np.array_equal(reps[inv], rn):
                     raise NeedReference("hash collision")
-                newc.append((z2, reps, hn[st], np.minimum.reduceat(rank, st), o[new], inv,
-                             None, pos, slot))
-            jid = np.empty(len(h), dtype=np.int64)
-            jid[o] = jid_s
-            if len(new):
-                newc[-1] = newc[-1][:6] + (jid,) + newc[-1][7:]
+                newc.append((z2, reps, hn[st], np.minimum.reduceat(rank, st), new, inv,
+                             jid_s, pos_s, slot_s))
             else:
-                J[slot, pos] = jid
+                J[slot_s, pos_s] = jid_s
         # global ids of the new nodes: discovery order = smallest rank
         if newc:
             allrank = np.concatenate([c[3] for c in newc])
