@@ -206,7 +206,8 @@ def _consistent(res: SolveResult) -> SolveResult:
 def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
           method: str = "paper", time_limit: float | None = None,
           max_beliefs: int | None = None, max_k: int | None = None, progress=None,
-          engine: str = "auto", constants=None, exact_closure: bool = True) -> SolveResult:
+          engine: str = "auto", constants=None, exact_closure: bool = True,
+          terminal: str = "zero") -> SolveResult:
     """Bound optCost of ``prop`` on a model with the paper's Algorithm 1, exactly.
 
     1. Almost-sure analysis: Win, Allow (paper §4.2). If an initial support is not in
@@ -217,6 +218,9 @@ def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
        out finite and is solved exactly, or a limit (time, beliefs, k, Ctrl-C) is hit.
 
     ``progress(step)`` is called after every k with an ``iteration.Step``.
+    ``terminal="mdp"`` (method "paper" only) values the horizon-k leaves by exact
+    fully observable corner values instead of 0 (``iteration.algorithm1``): a higher
+    lower bound, no certificate.
     """
     from surecost.symbolic.chain import solve_chain
     from surecost.symbolic.iteration import algorithm1
@@ -225,6 +229,9 @@ def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
         raise ModelError(f"unknown mode {mode!r} (mult, add)", "--mode")
     if method not in ("paper", "bounds"):
         raise ModelError(f"unknown method {method!r} (paper, bounds)", "--method")
+    if terminal not in ("zero", "mdp") or (terminal != "zero" and method != "paper"):
+        raise ModelError(f"terminal {terminal!r}: 'zero', or 'mdp' with method 'paper'",
+                         "terminal")
     eps = _eps(epsilon)
     start = time.monotonic()
     problem = problem_of(model_or_problem, prop, constants)
@@ -259,7 +266,7 @@ def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
     t_chain = time.monotonic() - t0
     it = algorithm1(problem, win, chain, eps, mode, time_limit=time_limit,
                     max_beliefs=max_beliefs, max_k=max_k, progress=progress, start=start,
-                    exact_closure=exact_closure)
+                    exact_closure=exact_closure, terminal=terminal)
     return SolveResult(lower=it.lower, upper=it.upper, almost_sure=True,
                        certified=it.certified, reason=it.reason, criterion=it.criterion,
                        history=it.history, strategy=it.strategy, chain=chain,

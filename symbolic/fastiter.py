@@ -865,6 +865,10 @@ class FastDAG:
             cont += pz * Fraction(e, dk * self.M * w)
         return t, alpha, cont
 
+    def root_leaf_lower(self) -> Fraction:
+        """0: the fast engine has zero leaves only (see ``BeliefDAG.root_leaf_lower``)."""
+        return Fraction(0)
+
     def value(self, d: int, i: int) -> tuple[Fraction, Fraction, int]:
         r = self.k - d
         p = self._pos(d, i)
@@ -921,6 +925,7 @@ class FastDAG:
         ref.problem, ref.im, ref.D, ref.L = self.problem, IntModel(self.problem), self.D, self.L
         ref.allow, ref.chain, ref.M, ref._tint = self.allow, self.chain, self.M, self._tint
         ref._acts, ref._tvec = {}, {}
+        ref.corners, ref.Mc, ref._cint = None, 1, None  # zero leaves (terminal="zero")
         ref.nodes = list(self.nodes)
         ref.index = {key: i for i, key in enumerate(ref.nodes)}
         ref.is_target = [bool(x) for x in self._tgt]

@@ -121,9 +121,14 @@ class BeliefDAG:
     * ``D``, ``L``, ``M``: the scalings of probabilities, costs and T_allow values.
     """
 
-    def __init__(self, problem, win, chain):
+    def __init__(self, problem, win, chain, corners: dict | None = None):
         self.problem = problem
         self.im = IntModel(problem)
+        # terminal="mdp": leaves valued L0(b) = Σ b(s)·corners[s] (see algorithm1)
+        self.corners = corners
+        self.Mc = lcm(1, *(v.denominator for v in corners.values())) if corners else 1
+        self._cint = None if corners is None else {
+            s: v.numerator * (self.Mc // v.denominator) for s, v in corners.items()}
         self.D, self.L = self.im.D, self.im.L
         self.allow = win.allow
         self.chain = chain
@@ -212,7 +217,11 @@ class BeliefDAG:
             if tv is None:
                 u = frozenset(states)
                 tv = tvecs[states] = tuple(tint[(s, u)] for s in states)
-            leaf[i] = (0, sum(ws), sum(map(mul, ws, tv)), -1)
+            if self._cint is None:
+                leaf[i] = (0, sum(ws), sum(map(mul, ws, tv)), -1)
+            else:  # (L·F, W, E, -1, F), F = Σ w(s)·Mc·corner(s)
+                f = sum(w * self._cint.get(s, 0) for s, w in zip(states, ws))
+                leaf[i] = (self.L * f, sum(ws), sum(map(mul, ws, tv)), -1, f)
 
     # -- one step --------------------------------------------------------------------
     def advance(self, deadline: float | None = None, max_beliefs: int | None = None) -> None:
@@ -246,8 +255,13 @@ class BeliefDAG:
             for i in layers[kk - r]:
                 if i in cur:
                     continue
-                cur[i] = self._best(edges[i] if edges[i] is not None else self._expand(i),
-                                    prev, dr)
+                e = edges[i] if edges[i] is not None else self._expand(i)
+                if self._cint is None:
+                    cur[i] = self._best(e, prev, dr)
+                else:  # costs scaled by Mc too; F along the chosen action
+                    got = self._best(e, prev, dr * self.Mc)
+                    live = next(lv for a, _, lv, _ in e if a == got[3])
+                    cur[i] = got + (sum(g * prev[j][4] for g, j in live),)
                 count += 1
                 if deadline is not None and count & 1023 == 0 and time.monotonic() > deadline:
                     raise LimitReached("time limit")
@@ -302,9 +316,9 @@ class BeliefDAG:
         for pz, i in self.roots:
             if self.is_target[i]:
                 continue
-            r, a, e, _ = top[i]
+            r, a, e = top[i][:3]
             w = sum(self.nodes[i][1::2])
-            t += pz * Fraction(r, dk * self.L * w)
+            t += pz * Fraction(r, dk * self.L * self.Mc * w)
             alpha += pz * Fraction(a, dk * w)
             cont += pz * Fraction(e, dk * self.M * w)
         return t, alpha, cont
@@ -312,10 +326,23 @@ class BeliefDAG:
     def value(self, d: int, i: int) -> tuple[Fraction, Fraction, int]:
         """Return (V_{k-d}(b), P(miss T within k-d), chosen action) of node ``i`` at depth ``d``."""
         r = self.k - d
-        rv, av, _, a = self.vals[r][i]
+        rv, av, _, a = self.vals[r][i][:4]
         w = sum(self.nodes[i][1::2])
         dr = self.D ** r
-        return Fraction(rv, dr * self.L * w), Fraction(av, dr * w), a
+        return Fraction(rv, dr * self.L * self.Mc * w), Fraction(av, dr * w), a
+
+    def root_leaf_lower(self) -> Fraction:
+        """Σ_z P(z)·E[L0(leaf)] along σ^FO_k (0 unless terminal="mdp"): the part of T_k
+        that the leaves contribute, so T_k − this is the k-step cost of σ^FO_k."""
+        if self._cint is None:
+            return Fraction(0)
+        dk = self.D ** self.k
+        out = Fraction(0)
+        for pz, i in self.roots:
+            if not self.is_target[i]:
+                out += pz * Fraction(self.vals[self.k][i][4],
+                                     dk * self.Mc * sum(self.nodes[i][1::2]))
+        return out
 
     def strategy_choices(self) -> list[dict[int, int]]:
         """Return, per depth d < k, {node: chosen action} over the nodes σ^FO_k reaches."""
@@ -566,6 +593,7 @@ class IterationResult:
     upper_k: int
     dag: BeliefDAG = field(repr=False)
     closed: ClosedSolution | None = None
+    terminal: str = "zero"
 
 
 def _criterion(eps: Fraction, mode: str, t: Fraction, gap_paper: Fraction,
@@ -582,7 +610,8 @@ def _criterion(eps: Fraction, mode: str, t: Fraction, gap_paper: Fraction,
 def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
                time_limit: float | None = None, max_beliefs: int | None = None,
                max_k: int | None = None, progress=None, start: float | None = None,
-               exact_closure: bool = True, engine: str | None = None) -> IterationResult:
+               exact_closure: bool = True, engine: str | None = None,
+               terminal: str = "zero") -> IterationResult:
     """Run the paper's Algorithm 1 exactly (k = 1, 2, … until a criterion or a limit).
 
     Stops when α_k·U_allow ≤ ε (``mode="add"``) or ≤ ε·T_k (``"mult"``) — the paper's
@@ -598,21 +627,39 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
     for good whenever an int64 bound or a hash check fails. ``"reference"``: only
     :class:`BeliefDAG`. Both give identical node ids, steps, values, strategies and
     certificates.
+
+    ``terminal``: ``"zero"`` (the paper: V_0 = 0, so T_k = B^k(0)) or ``"mdp"``: the
+    leaves get L0(b) = Σ_s b(s)·V̲(s) with V̲ the exact corner values of
+    ``bounds.exact_corners`` (a sub-solution of the fully observable MDP, V̲ ≤ V_MDP), so
+    the lower bound is B^k(L0) ≥ B^k(0) = T_k, still ≤ optCost (B restricted to Allow is
+    monotone and B optCost ≤ optCost; L0 ≤ optCost). The strategy σ*_k is then optimal
+    for B^k(L0); its upper bounds use its own k-step cost (``Step.T`` − the leaf part).
+    Reference engine only; certificates are not written for it (the writer knows only
+    zero leaves: reading ``dag`` of the result raises).
     """
+    if terminal not in ("zero", "mdp"):
+        raise ValueError(f"unknown terminal {terminal!r} (zero, mdp)")
     start = time.monotonic() if start is None else start
     deadline = None if time_limit is None else start + time_limit
     engine = ENGINE if engine is None else engine
     if engine not in ("fast", "reference"):
         raise ValueError(f"unknown engine {engine!r} (fast, reference)")
     dag = None
+    corners = None
     fast = engine == "fast"  # False once the fast engine handed over for good
+    if terminal == "mdp":
+        from .bounds import _float_corners, _winning_states, exact_corners
+
+        good = _winning_states(win, problem.target)
+        corners, _ = exact_corners(problem, win, _float_corners(problem, good))
+        fast = False
     if fast and FAST_FROM <= 0:
         try:
             dag = FastDAG(problem, win, chain)
         except NeedReference:
             fast = False
     if dag is None:
-        dag = BeliefDAG(problem, win, chain)
+        dag = BeliefDAG(problem, win, chain, corners)
     u_allow = chain.u_allow
     _, _, cont0 = dag.root_values()
     best_upper, best_k = cont0, 0
@@ -651,8 +698,9 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
             break
         try:
             t, alpha, cont = dag.root_values()
-            exact = t + cont
-            paper = t + alpha * u_allow
+            kcost = t - dag.root_leaf_lower()  # k-step cost of σ^FO_k (= t when "zero")
+            exact = kcost + cont
+            paper = kcost + alpha * u_allow
             step = Step(dag.k, t, alpha, paper, exact, dag.n_beliefs, len(dag.nodes),
                         time.monotonic() - start)
             if exact < best_upper:
@@ -689,5 +737,19 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
     if best_upper == lower:
         certified = True
         criterion = criterion or "lower = upper"
+    if corners is not None:
+        dag = _NoCertificate(dag)
     return IterationResult(lower, best_upper, upper_paper, history, certified, criterion,
-                           reason, best_strategy, best_k, dag, closed_sol)
+                           reason, best_strategy, best_k, dag, closed_sol, terminal)
+
+
+class _NoCertificate:
+    """The DAG of a terminal="mdp" run: its R values include the leaves' L0, which the
+    certificate writer and checker do not know (only zero leaves); refuse clearly."""
+
+    def __init__(self, dag):
+        self._dag = dag
+
+    def __getattr__(self, name):
+        raise RuntimeError("no certificate for terminal='mdp': the certificate format "
+                           "has zero leaves only (run with terminal='zero' to certify)")
