@@ -61,6 +61,27 @@ def _hash(rows: np.ndarray, keys: np.ndarray) -> np.ndarray:
     return h
 
 
+def _argsort_u64(h: np.ndarray) -> np.ndarray:
+    """argsort of uint64 values by a plain sort of (high bits | index) keys.
+
+    np.sort is several times faster than np.argsort here. Values equal in their high
+    64 − b bits come out in index order; if that leaves the values unsorted (two
+    different values with the same high bits, rare), fall back to np.argsort.
+    """
+    n = len(h)
+    b = max(1, int(n).bit_length())
+    if n < 64 or b > 40:
+        return np.argsort(h)
+    mask = np.uint64((1 << b) - 1)
+    key = (h & ~mask) | np.arange(n, dtype=np.uint64)
+    key.sort()
+    o = (key & mask).astype(np.int64)
+    hs = h[o]
+    if not np.all(hs[1:] >= hs[:-1]):
+        return np.argsort(h)
+    return o
+
+
 def _uniq(x: np.ndarray) -> np.ndarray:
     """Sorted distinct values (sort based; np.unique's hash path is slow here)."""
     s = np.sort(x)
@@ -473,7 +494,7 @@ class FastDAG:
                 continue
             rows = np.concatenate([u for _, _, u in lst])
             h = _hash(rows, self._hkeys[z2])
-            o = np.argsort(h)
+            o = _argsort_u64(h)
             hs = h[o]
             jid_s = self._lookup(z2, None, hs)
             isnew = jid_s < 0
@@ -501,7 +522,7 @@ class FastDAG:
         # global ids of the new nodes: discovery order = smallest rank
         if newc:
             allrank = np.concatenate([c[3] for c in newc])
-            order = np.argsort(allrank)  # ranks are distinct
+            order = _argsort_u64(allrank.view(np.uint64))  # ranks: distinct, ≥ 0
             gid = np.empty(len(allrank), dtype=np.int64)
             gid[order] = n0 + np.arange(len(allrank), dtype=np.int64)
             off = 0
