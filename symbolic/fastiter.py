@@ -61,6 +61,10 @@ def _hash(rows: np.ndarray, keys: np.ndarray) -> np.ndarray:
     return h
 
 
+def _same_rows(a: np.ndarray, b: np.ndarray) -> bool:
+    return a.shape == b.shape and bool((a == b).all())
+
+
 def _argsort_u64(h: np.ndarray) -> np.ndarray:
     """argsort of uint64 values by a plain sort of (high bits | index) keys.
 
@@ -76,7 +80,7 @@ def _argsort_u64(h: np.ndarray) -> np.ndarray:
     key = (h & ~mask) | np.arange(n, dtype=np.uint64)
     key.sort()
     o = (key & mask).astype(np.int64)
-    hs = h[o]
+    hs = np.take(h, o)
     if not np.all(hs[1:] >= hs[:-1]):
         return np.argsort(h)
     return o
@@ -431,9 +435,9 @@ class FastDAG:
         blocks = []  # (a, z2, positions, g, canon rows)
         for z in np.unique(cls).tolist():
             sel = np.nonzero(cls == z)[0]
-            rows = self._rows[z][self._loc[ids[sel]]]
-            am = amask[sel]
-            sz = sid[sel]
+            rows = np.take(self._rows[z], np.take(self._loc, np.take(ids, sel)), axis=0)
+            am = np.take(amask, sel, axis=0)
+            sz = np.take(sid, sel)
             us = _uniq(sz)
             spos = np.searchsorted(us, sz)
             for a in np.nonzero(am.any(axis=0))[0].tolist():
@@ -442,8 +446,9 @@ class FastDAG:
                 if ok.all():
                     pa, ra, sa = sel, rows, spos
                 else:
-                    pa, ra, sa = sel[ok], rows[ok], spos[ok]
-                C[pa, a] = ra @ cost
+                    pa, ra, sa = (np.compress(ok, sel), np.compress(ok, rows, axis=0),
+                                  np.compress(ok, spos))
+                np.put(C, pa * nA + a, ra @ cost)
                 for z2, blk in plan:
                     info = [self._gcd_bound(s_, z, a, z2, blk) for s_ in us.tolist()]
                     rv = np.array([r_ for r_, _ in info], dtype=bool)
@@ -451,11 +456,12 @@ class FastDAG:
                         continue
                     pa2, ra2, sa2 = pa, ra, sa
                     if not rv.all():  # supports that cannot reach z2
-                        keep = rv[sa]
-                        pa2, ra2, sa2 = pa[keep], ra[keep], sa[keep]
+                        keep = np.take(rv, sa)
+                        pa2, ra2, sa2 = (np.compress(keep, pa), np.compress(keep, ra, axis=0),
+                                         np.compress(keep, sa))
                     u = ra2 @ blk
                     if u.shape[1] > 1:  # gcd(d, u...) with d a multiple of gcd(u) (or 0)
-                        g = np.array([d_ for _, d_ in info], dtype=np.int64)[sa2]
+                        g = np.take(np.array([d_ for _, d_ in info], dtype=np.int64), sa2)
                         for c in range(u.shape[1]):
                             np.gcd(g, u[:, c], out=g)
                         u = u // g[:, None]
@@ -473,7 +479,7 @@ class FastDAG:
         byz: dict[int, list] = {}
         for a, z2, pa, g, u in blocks:
             j = sidx[(a, z2)]
-            G[j, pa] = g
+            np.put(G[j], pa, g)
             byz.setdefault(z2, []).append((j, pa, u))
         n0 = len(self._cls)
         newc = []  # (z2, rows, hashes, minrank, occurrence rows, inverse)
@@ -485,7 +491,7 @@ class FastDAG:
                 h1 = _hash(one, self._hkeys[z2])
                 j1 = int(self._lookup(z2, one, h1)[0])
                 if j1 >= 0:
-                    J[slot, pos] = j1
+                    np.put(J, slot * m + pos, j1)
                 else:
                     jid = np.full(len(pos), -1, dtype=np.int64)
                     newc.append((z2, one, h1, np.array([(pos * S + slot).min()]),
@@ -495,30 +501,32 @@ class FastDAG:
             rows = np.concatenate([u for _, _, u in lst])
             h = _hash(rows, self._hkeys[z2])
             o = _argsort_u64(h)
-            hs = h[o]
+            hs = np.take(h, o)
             jid_s = self._lookup(z2, None, hs)
             isnew = jid_s < 0
             f = np.nonzero(~isnew)[0]
-            if len(f) and not np.array_equal(self._rows[z2][self._loc[jid_s[f]]], rows[o[f]]):
+            if len(f) and not _same_rows(
+                    np.take(self._rows[z2], np.take(self._loc, np.take(jid_s, f)), axis=0),
+                    np.take(rows, np.take(o, f), axis=0)):
                 raise NeedReference("hash collision")
             new = np.nonzero(isnew)[0]
-            pos_s, slot_s = pos[o], slot[o]
+            pos_s, slot_s = np.take(pos, o), np.take(slot, o)
             if len(new):
-                on = o[new]
-                rank = pos_s[new] * S + slot_s[new]
-                hn, rn = hs[new], rows[on]
+                on = np.take(o, new)
+                rank = np.take(pos_s, new) * S + np.take(slot_s, new)
+                hn, rn = np.take(hs, new), np.take(rows, on, axis=0)
                 start = np.empty(len(hn), dtype=bool)
                 start[0] = True
                 np.not_equal(hn[1:], hn[:-1], out=start[1:])
                 st = np.nonzero(start)[0]
                 inv = np.cumsum(start) - 1
-                reps = rn[st]
-                if not np.array_equal(reps[inv], rn):
+                reps = np.take(rn, st, axis=0)
+                if not _same_rows(np.take(reps, inv, axis=0), rn):
                     raise NeedReference("hash collision")
-                newc.append((z2, reps, hn[st], np.minimum.reduceat(rank, st), new, inv,
+                newc.append((z2, reps, np.take(hn, st), np.minimum.reduceat(rank, st), new, inv,
                              jid_s, pos_s, slot_s))
             else:
-                J[slot_s, pos_s] = jid_s
+                np.put(J, slot_s * m + pos_s, jid_s)
         # global ids of the new nodes: discovery order = smallest rank
         if newc:
             allrank = np.concatenate([c[3] for c in newc])
@@ -530,8 +538,8 @@ class FastDAG:
             for z2, reps, uh, _, newo, inv, jid, pos, slot in newc:
                 g_ids = gid[off:off + len(reps)]
                 off += len(reps)
-                jid[newo] = g_ids[inv]
-                J[slot, pos] = jid
+                np.put(jid, newo, np.take(g_ids, inv))
+                np.put(J, slot * m + pos, jid)
                 adds.append((z2, reps, uh, g_ids))
         else:
             adds = []
@@ -610,9 +618,9 @@ class FastDAG:
             if nxt.leaf:  # R_0 = 0
                 pass
             elif len(c) == 1:
-                v = v + Gr[c[0]] * Rn[Jp[c[0]]]
+                v = v + Gr[c[0]] * np.take(Rn, Jp[c[0]])
             elif len(c):
-                v = v + (Gr[c] * Rn[Jp[c]]).sum(axis=0)
+                v = v + (Gr[c] * np.take(Rn, Jp[c])).sum(axis=0)
             R[a] = np.where(lay.valid[:, a], v, sent_r)
         best = R.min(axis=0)
         cand = R == best[None, :]
@@ -620,9 +628,9 @@ class FastDAG:
         for a in lay.acts:
             c = lay.lcols[a]
             if len(c) == 1:
-                v = Ga[c[0]] * An[Jp[c[0]]]
+                v = Ga[c[0]] * np.take(An, Jp[c[0]])
             elif len(c):
-                v = (Ga[c] * An[Jp[c]]).sum(axis=0)
+                v = (Ga[c] * np.take(An, Jp[c])).sum(axis=0)
             else:
                 v = np.zeros(m, dtype=object if obja else np.int64)
             A[a] = np.where(cand[a], v, sent_a)
@@ -725,7 +733,7 @@ class FastDAG:
         skeys, _, _, _, J = tab
         live = np.array([not t for _, t, _ in skeys], dtype=bool)
         mark = np.zeros(len(self._cls) + sum(len(a[3]) for a in adds) + 1, dtype=bool)
-        mark[J[live]] = True  # -1 marks the last (spare) entry
+        np.put(mark, np.compress(live, J, axis=0), True)  # -1: the last (spare) entry
         mark[-1] = False
         nxt_ids = np.nonzero(mark)[0]
         if deadline is not None and time.monotonic() > deadline:
@@ -818,7 +826,7 @@ class FastDAG:
     def _set_jpos(self, lay: _Layer, nxt_ids: np.ndarray) -> None:
         pmap = np.full(len(self._cls) + 1, len(nxt_ids), dtype=np.int64)
         pmap[nxt_ids] = np.arange(len(nxt_ids), dtype=np.int64)
-        lay.Jpos = pmap[lay.J]  # target children and missing slots: the spare position
+        lay.Jpos = np.take(pmap, lay.J)  # target children and missing slots: the spare position
 
     def _evaluate_all(self, kk: int, deadline: float | None = None) -> list:
         from .iteration import LimitReached
