@@ -65,6 +65,18 @@ def _same_rows(a: np.ndarray, b: np.ndarray) -> bool:
     return a.shape == b.shape and bool((a == b).all())
 
 
+def _argsort_small(x: np.ndarray) -> np.ndarray:
+    """Stable argsort of small non-negative int64 values: sort (value << b | index)."""
+    n = len(x)
+    b = max(1, int(n).bit_length())
+    top = int(x.max()) if n else 0
+    if n < 64 or top >= 1 << (62 - b):
+        return np.argsort(x, kind="stable")
+    key = (x << b) | np.arange(n, dtype=np.int64)
+    key.sort()
+    return key & ((1 << b) - 1)
+
+
 def _argsort_u64(h: np.ndarray) -> np.ndarray:
     """argsort of uint64 values by a plain sort of (high bits | index) keys.
 
@@ -530,7 +542,7 @@ class FastDAG:
         # global ids of the new nodes: discovery order = smallest rank
         if newc:
             allrank = np.concatenate([c[3] for c in newc])
-            order = _argsort_u64(allrank.view(np.uint64))  # ranks: distinct, ≥ 0
+            order = _argsort_small(allrank)
             gid = np.empty(len(allrank), dtype=np.int64)
             gid[order] = n0 + np.arange(len(allrank), dtype=np.int64)
             off = 0
