@@ -155,7 +155,7 @@ class _Layer:
     """One layer: node ids (sorted); after expansion its slot tables."""
 
     __slots__ = ("ids", "W", "maxW", "slot_a", "slot_live", "cols", "lcols", "C", "valid",
-                 "G", "J", "Jpos", "acts")
+                 "G", "J", "Jpos", "acts", "GW")
 
     def __init__(self, ids: np.ndarray, W: np.ndarray):
         self.ids = ids
@@ -294,7 +294,7 @@ class FastDAG:
         self._cls[ids] = z
         self._loc[ids] = base + np.arange(len(ids), dtype=np.int64)
         self._tgt[ids] = self._ctarget[z]
-        self._Wn[ids] = rows.sum(axis=1)
+        self._Wn[ids] = rows @ np.ones(rows.shape[1], dtype=np.int64)
 
     def _sids(self, ids: np.ndarray) -> np.ndarray:
         """Support ids of nodes (computed on first use)."""
@@ -325,8 +325,9 @@ class FastDAG:
         for hs, hid in ch:
             p = np.searchsorted(hs, h)
             np.minimum(p, len(hs) - 1, out=p)
-            m = hs[p] == h
-            jid[m] = hid[p[m]]
+            m = np.take(hs, p) == h
+            f = np.nonzero(m)[0]
+            np.put(jid, f, np.take(hid, np.take(p, f)))
         if rows is not None:
             f = np.nonzero(jid >= 0)[0]
             if len(f) and not np.array_equal(self._rows[z][self._loc[jid[f]]], rows[f]):
@@ -472,6 +473,7 @@ class FastDAG:
                         pa2, ra2, sa2 = (np.compress(keep, pa), np.compress(keep, ra, axis=0),
                                          np.compress(keep, sa))
                     u = ra2 @ blk
+                    gw = u @ np.ones(u.shape[1], dtype=np.int64)  # g·Σw of the child
                     if u.shape[1] > 1:  # gcd(d, u...) with d a multiple of gcd(u) (or 0)
                         g = np.take(np.array([d_ for _, d_ in info], dtype=np.int64), sa2)
                         for c in range(u.shape[1]):
@@ -481,7 +483,7 @@ class FastDAG:
                         g = u[:, 0].copy()
                         u = np.ones_like(u)
                     if len(pa2):
-                        blocks.append((a, z2, pa2, g, u))
+                        blocks.append((a, z2, pa2, g, u, gw))
         # slots, in the reference's order within a node: action, live before target, z
         skeys = sorted({(a, self._ctarget[z2], z2) for a, z2, *_ in blocks})
         sidx = {(a, z2): j for j, (a, _, z2) in enumerate(skeys)}
@@ -489,9 +491,11 @@ class FastDAG:
         G = np.zeros((S, m), dtype=np.int64)
         J = np.full((S, m), -1, dtype=np.int64)
         byz: dict[int, list] = {}
-        for a, z2, pa, g, u in blocks:
+        GW = np.zeros((S, m), dtype=np.int64)
+        for a, z2, pa, g, u, gw in blocks:
             j = sidx[(a, z2)]
             np.put(G[j], pa, g)
+            np.put(GW[j], pa, gw)
             byz.setdefault(z2, []).append((j, pa, u))
         n0 = len(self._cls)
         newc = []  # (z2, rows, hashes, minrank, occurrence rows, inverse)
@@ -555,14 +559,14 @@ class FastDAG:
                 adds.append((z2, reps, uh, g_ids))
         else:
             adds = []
-        tab = (skeys, C, amask, G, J)
+        tab = (skeys, C, amask, G, J, GW)
         return tab, adds
 
     def _commit_tables(self, lay: _Layer, tab) -> None:
-        skeys, C, amask, G, J = tab
+        skeys, C, amask, G, J, GW = tab
         lay.slot_a = np.array([a for a, _, _ in skeys], dtype=np.int64)
         lay.slot_live = np.array([not t for _, t, _ in skeys], dtype=bool)
-        lay.C, lay.valid, lay.G, lay.J = C, amask, G, J
+        lay.C, lay.valid, lay.G, lay.J, lay.GW = C, amask, G, J, GW
         lay.acts = np.nonzero(amask.any(axis=0))[0].tolist()
         lay.cols = {a: np.nonzero(lay.slot_a == a)[0] for a in lay.acts}
         lay.lcols = {a: np.nonzero((lay.slot_a == a) & lay.slot_live)[0] for a in lay.acts}
@@ -639,7 +643,9 @@ class FastDAG:
         A = np.full((nA, m), sent_a, dtype=object if obja else np.int64)
         for a in lay.acts:
             c = lay.lcols[a]
-            if len(c) == 1:
+            if nxt.leaf and not obja:  # A_0 = Σw: g·A_0(child) = Σ u, kept by the expansion
+                v = lay.GW[c].sum(axis=0) if len(c) else np.zeros(m, dtype=np.int64)
+            elif len(c) == 1:
                 v = Ga[c[0]] * np.take(An, Jp[c[0]])
             elif len(c):
                 v = (Ga[c] * np.take(An, Jp[c])).sum(axis=0)
@@ -742,7 +748,7 @@ class FastDAG:
         k = self.k
         lay = self._layers[k]
         tab, adds = self._expand(lay)
-        skeys, _, _, _, J = tab
+        skeys, J = tab[0], tab[4]
         live = np.array([not t for _, t, _ in skeys], dtype=bool)
         mark = np.zeros(len(self._cls) + sum(len(a[3]) for a in adds) + 1, dtype=bool)
         np.put(mark, np.compress(live, J, axis=0), True)  # -1: the last (spare) entry
