@@ -22,9 +22,12 @@ expands and evaluates a whole layer at once:
   stay below 2^62, else Python-int object arrays; E is always a Python-int object array,
   computed only along the chosen (and (R, A)-tied) actions, at the leaves only where used.
 * Forward guard: every expansion needs D·Σw < 2^62 and Cmax·Σw < 2^62 on the layer (so
-  the products and sums of the update cannot overflow) and class widths ≤ 62 (support
-  bitmasks); otherwise :class:`NeedReference` is raised before any change and
-  ``algorithm1`` continues on :meth:`FastDAG.to_reference`, the reference engine.
+  the products and sums of the update cannot overflow), class widths ≤ 62 (support
+  bitmasks) and slot tables of at most ``MAX_TABLE`` entries; otherwise
+  :class:`NeedReference` is raised before any change and ``algorithm1`` continues on
+  :meth:`FastDAG.to_reference`, the reference engine. (Models with a large probability
+  denominator D, e.g. RockSample's D = 10^6, outgrow int64 after a few steps and stay on
+  the reference engine.)
 
 The fields ``nodes``, ``index``, ``is_target``, ``edges``, ``layers`` and ``vals`` are lazy
 views with the reference types (tuples and Python ints) for the certificate writer, the
@@ -43,6 +46,7 @@ import numpy as np
 from .beliefs import IntModel, Key, canonical
 
 LIM = 1 << 62
+MAX_TABLE = 40_000_000  # entries of one layer's (slot × node) tables (3 int64 tables)
 _MIX1 = np.uint64(0x9E3779B97F4A7C15)
 _MIX2 = np.uint64(0xBF58476D1CE4E5B9)
 
@@ -488,6 +492,8 @@ class FastDAG:
         skeys = sorted({(a, self._ctarget[z2], z2) for a, z2, *_ in blocks})
         sidx = {(a, z2): j for j, (a, _, z2) in enumerate(skeys)}
         S = len(skeys)
+        if S * m > MAX_TABLE:
+            raise NeedReference("slot tables too large")
         G = np.zeros((S, m), dtype=np.int64)
         J = np.full((S, m), -1, dtype=np.int64)
         byz: dict[int, list] = {}
@@ -793,6 +799,9 @@ class FastDAG:
         class _Allow:
             allow = ref.allow
 
+        front = ref.layers[ref.k]
+        if front and ref.D * max(max(ref.nodes[i][1::2]) for i in front) >= LIM:
+            raise NeedReference("weights too large for int64")
         fd = cls(ref.problem, _Allow, ref.chain)
         if fd.roots != tuple(ref.roots):
             raise NeedReference("roots differ")

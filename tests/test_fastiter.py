@@ -187,3 +187,9 @@ def test_certificates_identical(monkeypatch, name, reward, closure):
         res = api.solve(load_model(path), prop, exact_closure=closure, max_k=4)
         certs.append(build_certificate(res.problem, path, None, res))
     assert certs[0] == certs[1]
+
+
+def test_large_tables_hand_over(monkeypatch):
+    monkeypatch.setattr(fastiter, "MAX_TABLE", 200)
+    res = both(grid(True), max_k=5, exact_closure=False, guards=False)
+    assert isinstance(res.dag, iteration.BeliefDAG)
