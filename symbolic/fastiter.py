@@ -46,7 +46,7 @@ import numpy as np
 from .beliefs import IntModel, Key, canonical
 
 LIM = 1 << 62
-MAX_TABLE = 40_000_000  # entries of one layer's (slot × node) tables (3 int64 tables)
+MAX_TABLE = 12_000_000  # entries of one layer's (slot × node) tables (G, GW, J, Jpos)
 _MIX1 = np.uint64(0x9E3779B97F4A7C15)
 _MIX2 = np.uint64(0xBF58476D1CE4E5B9)
 

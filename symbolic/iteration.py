@@ -35,6 +35,13 @@ lowest action index. The lexicographic order is compatible with the sums above, 
 choice is the lexicographic optimum over all allowed strategies — still an optimal
 finite-horizon strategy of the paper, with the smallest α_k among them.
 
+Engines. :class:`BeliefDAG` below is the reference implementation (Python integers,
+one belief at a time). ``fastiter.FastDAG`` builds the same DAG a layer at a time in
+numpy (int64 under a-priori overflow bounds, exact hash re-checks) and takes over in
+:func:`algorithm1` once a layer has :data:`FAST_FROM` beliefs; whenever it cannot stay
+exact it hands its state back to :class:`BeliefDAG`. Both give the same node ids, edges,
+values and strategies (``tests/test_fastiter.py``).
+
 Reference: paper §4.3 (σ^FO_k, σ*_k, Lemma "σ*_k is almost-sure winning") and §4.4
 (Lemma: E[Total] ≤ E[Total_k] + α_k·U_allow; Algorithm 1).
 """
