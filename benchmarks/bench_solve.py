@@ -123,7 +123,8 @@ def section(rows, repeat: int, engine: str = "fast") -> str:
         "",
         f"Median of {repeat} runs after a warm-up, model parsing excluded; wall time (CPU "
         "time in parentheses) on a 2-core machine shared with other jobs, Python "
-        f"{platform.python_version()}, belief-DAG engine `{engine}`. Bounds are exact rationals (shown as decimals when "
+        f"{platform.python_version()}, belief-DAG engine `{engine}`. Bounds are exact "
+        "rationals (shown as decimals when "
         "long). *surecost*: the default solver (Algorithm 1, plus the exact solution of the "
         "belief MDP restricted to Allow once it turns out finite, which gives lower = upper). "
         "*paper rule*: Algorithm 1 alone, stopped by α_k·U_allow ≤ 0.1·T_k; on the grid the "

@@ -158,7 +158,7 @@ def _gcd_rows(block: np.ndarray) -> np.ndarray:
 class _Layer:
     """One layer: node ids (sorted); after expansion its slot tables."""
 
-    __slots__ = ("ids", "W", "maxW", "slot_a", "slot_live", "cols", "lcols", "C", "valid",
+    __slots__ = ("ids", "W", "maxW", "slot_a", "slot_live", "lcols", "C", "valid",
                  "G", "J", "Jpos", "acts", "GW")
 
     def __init__(self, ids: np.ndarray, W: np.ndarray):
@@ -277,6 +277,8 @@ class FastDAG:
         grow = nn - len(self._cls)
         if grow <= 0:
             return
+        if nn >= 1 << 31:
+            raise NeedReference("more than 2^31 nodes")
         self._cls = np.concatenate([self._cls, np.full(grow, -1, dtype=np.int64)])
         self._loc = np.concatenate([self._loc, np.zeros(grow, dtype=np.int64)])
         self._sid = np.concatenate([self._sid, np.full(grow, -1, dtype=np.int64)])
@@ -285,7 +287,7 @@ class FastDAG:
         self._Wn = np.concatenate([self._Wn, np.zeros(grow, dtype=np.int64)])
 
     def _append(self, z: int, rows: np.ndarray, hashes: np.ndarray, ids: np.ndarray) -> None:
-        """Add new nodes ``ids`` (consecutive from len(nodes)) of class z."""
+        """Add the new nodes ``ids`` of class z (rows, hashes aligned with ids)."""
         base = len(self._rows[z])
         self._rows[z] = np.concatenate([self._rows[z], rows])
         self._cgid[z] = np.concatenate([self._cgid[z], ids])
@@ -495,7 +497,7 @@ class FastDAG:
         if S * m > MAX_TABLE:
             raise NeedReference("slot tables too large")
         G = np.zeros((S, m), dtype=np.int64)
-        J = np.full((S, m), -1, dtype=np.int64)
+        J = np.full((S, m), -1, dtype=np.int32)  # node ids < 2^31 (see _grow)
         byz: dict[int, list] = {}
         GW = np.zeros((S, m), dtype=np.int64)
         for a, z2, pa, g, u, gw in blocks:
@@ -574,7 +576,6 @@ class FastDAG:
         lay.slot_live = np.array([not t for _, t, _ in skeys], dtype=bool)
         lay.C, lay.valid, lay.G, lay.J, lay.GW = C, amask, G, J, GW
         lay.acts = np.nonzero(amask.any(axis=0))[0].tolist()
-        lay.cols = {a: np.nonzero(lay.slot_a == a)[0] for a in lay.acts}
         lay.lcols = {a: np.nonzero((lay.slot_a == a) & lay.slot_live)[0] for a in lay.acts}
 
     # -- values ----------------------------------------------------------------------
@@ -826,7 +827,8 @@ class FastDAG:
             h = _hash(rows, fd._hkeys[z])
             o = np.argsort(h)
             hs = h[o]
-            if (len(hs) > 1 and not np.all(hs[1:] > hs[:-1])) or (fd._lookup(z, None, hs) >= 0).any():
+            dup = len(hs) > 1 and not np.all(hs[1:] > hs[:-1])
+            if dup or (fd._lookup(z, None, hs) >= 0).any():
                 raise NeedReference("hash collision")
             fd._append(z, rows, h, ids)
         k = ref.k
@@ -851,8 +853,8 @@ class FastDAG:
         return fd
 
     def _set_jpos(self, lay: _Layer, nxt_ids: np.ndarray) -> None:
-        pmap = np.full(len(self._cls) + 1, len(nxt_ids), dtype=np.int64)
-        pmap[nxt_ids] = np.arange(len(nxt_ids), dtype=np.int64)
+        pmap = np.full(len(self._cls) + 1, len(nxt_ids), dtype=np.int32)
+        pmap[nxt_ids] = np.arange(len(nxt_ids), dtype=np.int32)
         lay.Jpos = np.take(pmap, lay.J)  # target children and missing slots: the spare position
 
     def _evaluate_all(self, kk: int, deadline: float | None = None) -> list:
