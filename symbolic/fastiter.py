@@ -158,7 +158,7 @@ def _gcd_rows(block: np.ndarray) -> np.ndarray:
 class _Layer:
     """One layer: node ids (sorted); after expansion its slot tables."""
 
-    __slots__ = ("ids", "W", "maxW", "slot_a", "slot_live", "lcols", "C", "valid",
+    __slots__ = ("ids", "W", "maxW", "slot_a", "slot_live", "lcols", "acols", "C", "valid",
                  "G", "J", "Jpos", "acts", "GW")
 
     def __init__(self, ids: np.ndarray, W: np.ndarray):
@@ -232,6 +232,8 @@ class FastDAG:
         self._sup_amask = np.zeros((0, self.nA), dtype=bool)
         self.k = 0
         self._edge_cache: dict[int, tuple] = {}
+        self._vals_views = None
+        self._keys: list | None = None
         self._layer_lists: dict[int, list[int]] = {}
         roots = []
         for pz, b in problem.initial_beliefs:
@@ -577,6 +579,7 @@ class FastDAG:
         lay.C, lay.valid, lay.G, lay.J, lay.GW = C, amask, G, J, GW
         lay.acts = np.nonzero(amask.any(axis=0))[0].tolist()
         lay.lcols = {a: np.nonzero((lay.slot_a == a) & lay.slot_live)[0] for a in lay.acts}
+        lay.acols = {}
 
     # -- values ----------------------------------------------------------------------
     def _leaf_vals(self, lay: _Layer) -> _Vals:
@@ -889,7 +892,42 @@ class FastDAG:
 
     @property
     def vals(self) -> list:
-        return [_ValsView(self, self.k - r) for r in range(self.k + 1)]
+        got = self._vals_views
+        if got is None or got[0] != self.k or got[1] is not self._vals:
+            got = self._vals_views = (self.k, self._vals,
+                                      [_ValsView(self, self.k - r) for r in range(self.k + 1)])
+        return got[2]
+
+    def _layer_map(self, d: int) -> dict:
+        """{node: (R, A, E, a*)} of layer d at the current horizon (bulk, for readers of
+        every node such as the certificate writer)."""
+        v = self._vals[d]
+        if not v.have[:-1].all():
+            self._complete()
+        m = len(self._layers[d].ids)
+        return dict(zip(self._layers[d].ids.tolist(),
+                        zip(v.R[:m].tolist(), v.A[:m].tolist(), v.E[:m].tolist(),
+                            v.act.tolist())))
+
+    def _all_keys(self) -> list:
+        """Every node's key (built once per node count, in bulk)."""
+        n = len(self._cls)
+        if self._keys is not None and len(self._keys) == n:
+            return self._keys
+        keys: list = [None] * n
+        for z, rows in enumerate(self._rows):
+            if not len(rows):
+                continue
+            cs = self._cstates[z].tolist()
+            for i, row in zip(self._cgid[z].tolist(), rows.tolist()):
+                out = []
+                for st, w in zip(cs, row):
+                    if w:
+                        out.append(st)
+                        out.append(w)
+                keys[i] = tuple(out)
+        self._keys = keys
+        return keys
 
     def is_closed(self) -> bool:
         ids = self._layers[self.k].ids
@@ -963,16 +1001,24 @@ class FastDAG:
         lay = self._layers[f]
         p = self._pos(f, i)
         G, J = lay.G[:, p].tolist(), lay.J[:, p].tolist()
-        sa, sl = lay.slot_a.tolist(), lay.slot_live.tolist()
+        sl = lay.slot_live.tolist()
+        valid, C = lay.valid[p].tolist(), lay.C[p].tolist()
         out = []
-        for a in range(self.nA):
-            if not lay.valid[p, a]:
+        for a in lay.acts:
+            if not valid[a]:
                 continue
-            live = tuple((G[s], J[s]) for s in range(len(sa)) if sa[s] == a and sl[s] and J[s] >= 0)
-            tgt = tuple((G[s], J[s]) for s in range(len(sa))
-                        if sa[s] == a and not sl[s] and J[s] >= 0)
-            out.append((a, int(lay.C[p, a]), live, tgt))
+            cs = self._slots_of(lay, a)
+            live = tuple((G[s], J[s]) for s in cs if sl[s] and J[s] >= 0)
+            tgt = tuple((G[s], J[s]) for s in cs if not sl[s] and J[s] >= 0)
+            out.append((a, C[a], live, tgt))
         got = self._edge_cache[i] = tuple(out)
+        return got
+
+    @staticmethod
+    def _slots_of(lay: _Layer, a: int) -> list:
+        got = lay.acols.get(a)
+        if got is None:
+            got = lay.acols[a] = np.nonzero(lay.slot_a == a)[0].tolist()
         return got
 
     def to_reference(self):
@@ -1000,6 +1046,7 @@ class FastDAG:
 class _NodesView:
     def __init__(self, dag: FastDAG):
         self._dag = dag
+        self._hits = 0
 
     def __len__(self) -> int:
         return len(self._dag._cls)
@@ -1009,11 +1056,16 @@ class _NodesView:
             i += len(self)
         if not 0 <= i < len(self):
             raise IndexError(i)
+        keys = self._dag._keys
+        if keys is not None and i < len(keys):
+            return keys[i]
+        self._hits += 1
+        if self._hits > 64:
+            return self._dag._all_keys()[i]
         return self._dag._key(i)
 
     def __iter__(self):
-        for i in range(len(self)):
-            yield self._dag._key(i)
+        return iter(self._dag._all_keys())
 
 
 class _TargetView:
@@ -1076,8 +1128,16 @@ class _ValsView:
 
     def __init__(self, dag: FastDAG, d: int):
         self._dag, self._d = dag, d
+        self._map: dict | None = None
+        self._hits = 0
 
     def __getitem__(self, i: int) -> tuple:
+        if self._map is not None:
+            return self._map[i]
+        self._hits += 1
+        if self._hits > 64:  # many reads: one bulk conversion
+            self._map = self._dag._layer_map(self._d)
+            return self._map[i]
         return self._dag._val(self._d, self._dag._pos(self._d, i))
 
     def __contains__(self, i) -> bool:
