@@ -193,3 +193,17 @@ def test_large_tables_hand_over(monkeypatch):
     monkeypatch.setattr(fastiter, "MAX_TABLE", 200)
     res = both(grid(True), max_k=5, exact_closure=False, guards=False)
     assert isinstance(res.dag, iteration.BeliefDAG)
+
+
+def test_split_initial_belief(tmp_path):
+    """Target refinement splits the initial distribution: a target root and a live one."""
+    from test_cert_roundtrip import ROUNDS
+
+    path = tmp_path / "rounds.prism"
+    path.write_text(ROUNDS.replace("INIT", "s=0 | s=3"))
+    problem = make_problem(load_model(path), parse_property('R{"unit"}min=? [F "goal"]'))
+    assert len(problem.initial_beliefs) == 2
+    win, chain = _prep(problem)
+    assert win.almost_sure
+    both(problem, win, chain, max_k=5, exact_closure=False)
+    assert both(problem, win, chain, max_k=5).lower == F(1, 2)
