@@ -171,18 +171,18 @@ class _Layer:
 class _Vals:
     """Values of one layer at the current horizon: R, A (int64 or object), E, a*."""
 
-    __slots__ = ("R", "A", "E", "act", "leaf", "have", "cand", "multi")
+    __slots__ = ("R", "A", "E", "act", "leaf", "have", "cand", "multi", "F")
 
     def __init__(self, R, A, E, act, leaf=False):
         self.R, self.A, self.E, self.act, self.leaf = R, A, E, act, leaf
         self.have = np.zeros(len(E), dtype=bool) if leaf else None
-        self.cand = self.multi = None
+        self.cand = self.multi = self.F = None
 
 
 class FastDAG:
     """Drop-in replacement of :class:`iteration.BeliefDAG` (see the module docstring)."""
 
-    def __init__(self, problem, win, chain):
+    def __init__(self, problem, win, chain, corners: dict | None = None):
         self.problem = problem
         im = self.im = IntModel(problem)
         self.D, self.L = im.D, im.L
@@ -207,6 +207,14 @@ class FastDAG:
             for j, s in enumerate(m):
                 self._cpos[s] = j
         self._cmax = max((c for row in im.cost for c in row.values()), default=0)
+        # terminal="mdp" (see BeliefDAG): leaves valued Σ w(s)·Mc·corner(s), kept as F
+        self.corners = corners
+        self.Mc = lcm(1, *(v.denominator for v in corners.values())) if corners else 1
+        cint = {} if corners is None else {
+            s: v.numerator * (self.Mc // v.denominator) for s, v in corners.items()}
+        self._cvec = None if corners is None else [
+            np.array([cint.get(st, 0) for st in m], dtype=object) for m in members]
+        self._cmaxc = max(cint.values(), default=0)
         if self._cmax >= LIM or self.D >= LIM:
             raise NeedReference("scaled costs or probabilities too large")
         rng = np.random.default_rng(0x5EC0)
@@ -585,8 +593,18 @@ class FastDAG:
     def _leaf_vals(self, lay: _Layer) -> _Vals:
         m = len(lay.ids)
         E = np.zeros(m + 1, dtype=object)
-        v = _Vals(np.zeros(m + 1, dtype=np.int64), np.append(lay.W, 0), E,
-                  np.full(m, -1, dtype=np.int64), True)
+        R = np.zeros(m + 1, dtype=np.int64)
+        F = None
+        if self._cvec is not None:  # F_0 = Σ w(s)·Mc·corner(s), R_0 = L·F_0
+            F = np.zeros(m + 1, dtype=object)
+            cls = self._cls[lay.ids]
+            for z in _uniq(cls).tolist():
+                sel = np.nonzero(cls == z)[0]
+                rows = np.take(self._rows[z], np.take(self._loc, lay.ids[sel]), axis=0)
+                F[sel] = (rows.astype(object) * self._cvec[z][None, :]).sum(axis=1)
+            R = F * self.L
+        v = _Vals(R, np.append(lay.W, 0), E, np.full(m, -1, dtype=np.int64), True)
+        v.F = F
         v.have[m] = True
         return v
 
@@ -626,7 +644,7 @@ class FastDAG:
         lay = self._layers[d]
         m = len(lay.ids)
         dr = self._dpow[r]
-        br = dr * self._cmax * r * lay.maxW
+        br = dr * lay.maxW * (self._cmax * self.Mc * r + self.L * self._cmaxc)
         ba = dr * lay.maxW
         objr, obja = br >= LIM, ba >= LIM
         Rn, An = nxt.R, nxt.A
@@ -640,8 +658,8 @@ class FastDAG:
         R = np.full((nA, m), sent_r, dtype=object if objr else np.int64)
         for a in lay.acts:
             c = lay.lcols[a]
-            v = (lay.C[:, a].astype(object) if objr else lay.C[:, a]) * dr
-            if nxt.leaf:  # R_0 = 0
+            v = (lay.C[:, a].astype(object) if objr else lay.C[:, a]) * (dr * self.Mc)
+            if nxt.leaf and self._cvec is None:  # R_0 = 0
                 pass
             elif len(c) == 1:
                 v = v + Gr[c[0]] * np.take(Rn, Jp[c[0]])
@@ -671,6 +689,8 @@ class FastDAG:
         v.have[m] = True
         v.cand = cand2 if multi.any() else None
         v.multi = multi
+        if self._cvec is not None:
+            v.F = np.zeros(m + 1, dtype=object)
         return v
 
     def _fill_E(self, d: int, pos: np.ndarray) -> None:
@@ -707,6 +727,12 @@ class FastDAG:
             rows = pos[pa == a]
             if len(rows):
                 vals.E[rows] = self._E_sum(d, nxt, rows, a)
+                if vals.F is not None:
+                    c = lay.lcols[a]
+                    if len(c):
+                        p = lay.Jpos[np.ix_(c, rows)]
+                        vals.F[rows] = (lay.G[np.ix_(c, rows)].astype(object)
+                                        * nxt.F[p]).sum(axis=0)
         vals.have[pos] = True
 
     def _children(self, d: int, pos: np.ndarray, every: bool) -> np.ndarray:
@@ -806,7 +832,7 @@ class FastDAG:
         front = ref.layers[ref.k]
         if front and ref.D * max(max(ref.nodes[i][1::2]) for i in front) >= LIM:
             raise NeedReference("weights too large for int64")
-        fd = cls(ref.problem, _Allow, ref.chain)
+        fd = cls(ref.problem, _Allow, ref.chain, ref.corners)
         if fd.roots != tuple(ref.roots):
             raise NeedReference("roots differ")
         n0, nodes = len(fd._cls), ref.nodes
@@ -905,9 +931,10 @@ class FastDAG:
         if not v.have[:-1].all():
             self._complete()
         m = len(self._layers[d].ids)
-        return dict(zip(self._layers[d].ids.tolist(),
-                        zip(v.R[:m].tolist(), v.A[:m].tolist(), v.E[:m].tolist(),
-                            v.act.tolist())))
+        cols = [v.R[:m].tolist(), v.A[:m].tolist(), v.E[:m].tolist(), v.act.tolist()]
+        if v.F is not None:
+            cols.append(v.F[:m].tolist())
+        return dict(zip(self._layers[d].ids.tolist(), zip(*cols)))
 
     def _all_keys(self) -> list:
         """Every node's key (built once per node count, in bulk)."""
@@ -938,7 +965,8 @@ class FastDAG:
         v = self._vals[d]
         if not v.have[pos]:
             self._complete()
-        return (int(v.R[pos]), int(v.A[pos]), int(v.E[pos]), int(v.act[pos]))
+        out = (int(v.R[pos]), int(v.A[pos]), int(v.E[pos]), int(v.act[pos]))
+        return out if v.F is None else out + (int(v.F[pos]),)
 
     def _pos(self, d: int, i: int) -> int:
         ids = self._layers[d].ids
@@ -954,24 +982,33 @@ class FastDAG:
         for pz, i in self.roots:
             if self._tgt[i]:
                 continue
-            r, a, e, _ = self._val(0, self._pos(0, i))
+            r, a, e = self._val(0, self._pos(0, i))[:3]
             w = int(self._layers[0].W[self._pos(0, i)])
-            t += pz * Fraction(r, dk * self.L * w)
+            t += pz * Fraction(r, dk * self.L * self.Mc * w)
             alpha += pz * Fraction(a, dk * w)
             cont += pz * Fraction(e, dk * self.M * w)
         return t, alpha, cont
 
     def root_leaf_lower(self) -> Fraction:
-        """0: the fast engine has zero leaves only (see ``BeliefDAG.root_leaf_lower``)."""
-        return Fraction(0)
+        """As ``BeliefDAG.root_leaf_lower`` (0 unless terminal="mdp")."""
+        if self._cvec is None:
+            return Fraction(0)
+        dk = self._dpow[self.k]
+        out = Fraction(0)
+        for pz, i in self.roots:
+            if not self._tgt[i]:
+                p = self._pos(0, i)
+                out += pz * Fraction(self._val(0, p)[4],
+                                     dk * self.Mc * int(self._layers[0].W[p]))
+        return out
 
     def value(self, d: int, i: int) -> tuple[Fraction, Fraction, int]:
         r = self.k - d
         p = self._pos(d, i)
-        rv, av, _, a = self._val(d, p)
+        rv, av, _, a = self._val(d, p)[:4]
         w = int(self._layers[d].W[p])
         dr = self.D ** r
-        return Fraction(rv, dr * self.L * w), Fraction(av, dr * w), a
+        return Fraction(rv, dr * self.L * self.Mc * w), Fraction(av, dr * w), a
 
     def strategy_choices(self) -> list[dict[int, int]]:
         """Per depth d < k, {node: chosen action} over the nodes σ^FO_k reaches."""
@@ -1029,7 +1066,9 @@ class FastDAG:
         ref.problem, ref.im, ref.D, ref.L = self.problem, IntModel(self.problem), self.D, self.L
         ref.allow, ref.chain, ref.M, ref._tint = self.allow, self.chain, self.M, self._tint
         ref._acts, ref._tvec = {}, {}
-        ref.corners, ref.Mc, ref._cint = None, 1, None  # zero leaves (terminal="zero")
+        ref.corners, ref.Mc = self.corners, self.Mc
+        ref._cint = None if self.corners is None else {
+            s: v.numerator * (self.Mc // v.denominator) for s, v in self.corners.items()}
         ref.nodes = list(self.nodes)
         ref.index = {key: i for i, key in enumerate(ref.nodes)}
         ref.is_target = [bool(x) for x in self._tgt]

@@ -641,8 +641,8 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
     the lower bound is B^k(L0) ≥ B^k(0) = T_k, still ≤ optCost (B restricted to Allow is
     monotone and B optCost ≤ optCost; L0 ≤ optCost). The strategy σ*_k is then optimal
     for B^k(L0); its upper bounds use its own k-step cost (``Step.T`` − the leaf part).
-    Reference engine only; certificates are not written for it (the writer knows only
-    zero leaves: reading ``dag`` of the result raises).
+    Certificates are not written for it (the writer knows only zero leaves: reading
+    ``dag`` of the result raises).
     """
     if terminal not in ("zero", "mdp"):
         raise ValueError(f"unknown terminal {terminal!r} (zero, mdp)")
@@ -659,10 +659,9 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
 
         good = _winning_states(win, problem.target)
         corners, _ = exact_corners(problem, win, _float_corners(problem, good))
-        fast = False
     if fast and FAST_FROM <= 0:
         try:
-            dag = FastDAG(problem, win, chain)
+            dag = FastDAG(problem, win, chain, corners)
         except NeedReference:
             fast = False
     if dag is None:

@@ -38,6 +38,7 @@ def _prep(problem):
 
 
 def _dag_state(dag) -> dict:
+    dag = getattr(dag, "_dag", dag)  # terminal="mdp" results wrap their DAG
     n = len(dag.nodes)
     return {
         "nodes": list(dag.nodes), "target": [bool(x) for x in dag.is_target],
@@ -82,11 +83,12 @@ def both(problem, win=None, chain=None, dag=True, guards=True, **kw):
             out.append(fast)
             # Unless an int64 bound or the hash fails (``guards=False``), the fast engine
             # is really used: from the start, or once a frontier layer has 3 beliefs.
-            switched = start == 0 or any(len(x) >= 3 for x in ref.dag.layers[:-1])
-            big = max(w for key in ref.dag.nodes for w in key[1::2])
-            small = big * ref.dag.D * max(1, ref.dag.im.L) * 1000 < fastiter.LIM
+            rd, fd = getattr(ref.dag, "_dag", ref.dag), getattr(fast.dag, "_dag", fast.dag)
+            switched = start == 0 or any(len(x) >= 3 for x in rd.layers[:-1])
+            big = max(w for key in rd.nodes for w in key[1::2])
+            small = big * rd.D * max(1, rd.im.L) * 1000 < fastiter.LIM
             if guards and ref.history and switched and small:
-                assert isinstance(fast.dag, fastiter.FastDAG)
+                assert isinstance(fd, fastiter.FastDAG)
     finally:
         iteration.FAST_FROM = saved
     return out[0]

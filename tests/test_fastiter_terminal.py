@@ -14,6 +14,7 @@ import pytest
 from hypothesis import HealthCheck, assume, given, settings
 
 sys.path.insert(0, str(Path(__file__).parent))
+from test_fastiter import both  # noqa: E402
 from test_solve_core import evaluate_strategy_json, grid, small_pomdps  # noqa: E402
 
 from surecost import api  # noqa: E402
@@ -47,6 +48,7 @@ def test_random_pomdps_mdp_leaves(problem):
         prev = sm.T
         assert sm.T <= sm.upper_exact <= sm.upper_paper, sm
     assert evaluate_strategy_json(problem, mdp.strategy.to_json(), chain) == mdp.upper
+    both(problem, max_k=4, exact_closure=False, terminal="mdp")  # engines agree
     exact = api.solve(problem, epsilon=0, max_k=10)
     if exact.iteration.closed is not None:  # optCost known exactly
         assert mdp.lower <= exact.lower == exact.upper <= mdp.upper
@@ -60,6 +62,12 @@ def test_grid_unit_numbers():
     # Storm's belief-discretization lower bound is 3.7986 (model header); ours must not
     # claim more than the upper bound, and is far above T_6 = 3.183.
     assert 3.7 < float(ts[5]) < float(mdp.upper)
+
+
+def test_grid_engines_agree():
+    res = both(grid(True), max_k=6, exact_closure=False, terminal="mdp")
+    assert res.terminal == "mdp"
+    both(grid(), max_k=5, terminal="mdp")
 
 
 def test_no_certificate_and_method_checks():
