@@ -9,18 +9,22 @@ expands and evaluates a whole layer at once:
   equal beliefs are equal rows of one class.
 * Expanding a layer: for every class z, action a and successor class z', the
   unnormalised successors are ``rows_z @ P_a[z, z']`` (integer matrix product), the
-  canonical child is the row divided by its gcd (``np.gcd``), and children are merged
+  canonical child is the row divided by its gcd (``np.gcd``, seeded with a multiple of
+  it: a gcd of the support's maximal transition minors), and children are merged
   with the existing nodes of z' by a 64-bit row hash, every hash match re-checked by an
   exact row comparison (a collision hands over to the reference engine). New node ids
   follow the reference engine's discovery order (layer order, then actions ascending,
   then live successors by z, then target successors by z), so every id, layer and edge is
   the reference one.
-* Evaluating a layer: padded tables ``G`` (g_z), ``J`` (child) per (node, slot), one slot
+* Evaluating a layer: padded tables ``G`` (g_z), ``J`` (child) per (slot, node), one slot
   per (action, successor class); R and A for all actions by gathers and sums, the
   lexicographic (R, A, E, lowest action) choice by masked minima. R and A are int64 when
-  the a-priori bounds ``R ≤ D^r·r·Cmax·W`` and ``A ≤ D^r·W`` (W the layer's largest Σw)
-  stay below 2^62, else Python-int object arrays; E is always a Python-int object array,
-  computed only along the chosen (and (R, A)-tied) actions, at the leaves only where used.
+  the a-priori bounds ``R ≤ D^r·W·(r·Cmax·Mc + L·max Mc·corner)`` and ``A ≤ D^r·W`` (W
+  the layer's largest Σw; Mc = 1 and no corners unless terminal="mdp") stay below 2^62,
+  else Python-int object arrays; E (and F, the leaves' L0 part with terminal="mdp") are
+  Python-int object arrays, computed top-down-needed only: along the chosen actions from
+  the roots and along (R, A)-tied actions where E breaks the tie (``_resolve``); every
+  node on demand (``_complete``, for ``vals``).
 * Forward guard: every expansion needs D·Σw < 2^62 and Cmax·Σw < 2^62 on the layer (so
   the products and sums of the update cannot overflow), class widths ≤ 62 (support
   bitmasks) and slot tables of at most ``MAX_TABLE`` entries; otherwise
@@ -47,12 +51,11 @@ from .beliefs import IntModel, Key, canonical
 
 LIM = 1 << 62
 MAX_TABLE = 12_000_000  # entries of one layer's (slot × node) tables (G, GW, J, Jpos)
-_MIX1 = np.uint64(0x9E3779B97F4A7C15)
 _MIX2 = np.uint64(0xBF58476D1CE4E5B9)
 
 
 class NeedReference(Exception):
-    """The fast engine cannot continue exactly (int64 bound or hash collision)."""
+    """The fast engine cannot continue exactly (int64 bound, hash collision, size)."""
 
 
 def _hash(rows: np.ndarray, keys: np.ndarray) -> np.ndarray:
