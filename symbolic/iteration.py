@@ -35,6 +35,13 @@ lowest action index. The lexicographic order is compatible with the sums above, 
 choice is the lexicographic optimum over all allowed strategies — still an optimal
 finite-horizon strategy of the paper, with the smallest α_k among them.
 
+Engines. :class:`BeliefDAG` below is the reference implementation (Python integers,
+one belief at a time). ``fastiter.FastDAG`` builds the same DAG a layer at a time in
+numpy (int64 under a-priori overflow bounds, exact hash re-checks) and takes over in
+:func:`algorithm1` once a layer has :data:`FAST_FROM` beliefs; whenever it cannot stay
+exact it hands its state back to :class:`BeliefDAG`. Both give the same node ids, edges,
+values and strategies (``tests/test_fastiter.py``).
+
 Reference: paper §4.3 (σ^FO_k, σ*_k, Lemma "σ*_k is almost-sure winning") and §4.4
 (Lemma: E[Total] ≤ E[Total_k] + α_k·U_allow; Algorithm 1).
 """
@@ -48,6 +55,14 @@ from math import lcm
 from operator import mul
 
 from .beliefs import IntModel, Key, as_fractions, canonical
+from .fastiter import FastDAG, NeedReference
+
+
+ENGINE = "fast"
+"""Default engine of :func:`algorithm1`: ``"fast"`` (fastiter.FastDAG) or ``"reference"``."""
+FAST_FROM = 1000
+"""With the fast engine, the reference one runs while the frontier layer has fewer
+beliefs than this (numpy's per-call overhead dominates on small layers)."""
 
 
 class LimitReached(Exception):
@@ -113,9 +128,14 @@ class BeliefDAG:
     * ``D``, ``L``, ``M``: the scalings of probabilities, costs and T_allow values.
     """
 
-    def __init__(self, problem, win, chain):
+    def __init__(self, problem, win, chain, corners: dict | None = None):
         self.problem = problem
         self.im = IntModel(problem)
+        # terminal="mdp": leaves valued L0(b) = Σ b(s)·corners[s] (see algorithm1)
+        self.corners = corners
+        self.Mc = lcm(1, *(v.denominator for v in corners.values())) if corners else 1
+        self._cint = None if corners is None else {
+            s: v.numerator * (self.Mc // v.denominator) for s, v in corners.items()}
         self.D, self.L = self.im.D, self.im.L
         self.allow = win.allow
         self.chain = chain
@@ -204,7 +224,11 @@ class BeliefDAG:
             if tv is None:
                 u = frozenset(states)
                 tv = tvecs[states] = tuple(tint[(s, u)] for s in states)
-            leaf[i] = (0, sum(ws), sum(map(mul, ws, tv)), -1)
+            if self._cint is None:
+                leaf[i] = (0, sum(ws), sum(map(mul, ws, tv)), -1)
+            else:  # (L·F, W, E, -1, F), F = Σ w(s)·Mc·corner(s)
+                f = sum(w * self._cint.get(s, 0) for s, w in zip(states, ws))
+                leaf[i] = (self.L * f, sum(ws), sum(map(mul, ws, tv)), -1, f)
 
     # -- one step --------------------------------------------------------------------
     def advance(self, deadline: float | None = None, max_beliefs: int | None = None) -> None:
@@ -238,8 +262,13 @@ class BeliefDAG:
             for i in layers[kk - r]:
                 if i in cur:
                     continue
-                cur[i] = self._best(edges[i] if edges[i] is not None else self._expand(i),
-                                    prev, dr)
+                e = edges[i] if edges[i] is not None else self._expand(i)
+                if self._cint is None:
+                    cur[i] = self._best(e, prev, dr)
+                else:  # costs scaled by Mc too; F along the chosen action
+                    got = self._best(e, prev, dr * self.Mc)
+                    live = next(lv for a, _, lv, _ in e if a == got[3])
+                    cur[i] = got + (sum(g * prev[j][4] for g, j in live),)
                 count += 1
                 if deadline is not None and count & 1023 == 0 and time.monotonic() > deadline:
                     raise LimitReached("time limit")
@@ -294,9 +323,9 @@ class BeliefDAG:
         for pz, i in self.roots:
             if self.is_target[i]:
                 continue
-            r, a, e, _ = top[i]
+            r, a, e = top[i][:3]
             w = sum(self.nodes[i][1::2])
-            t += pz * Fraction(r, dk * self.L * w)
+            t += pz * Fraction(r, dk * self.L * self.Mc * w)
             alpha += pz * Fraction(a, dk * w)
             cont += pz * Fraction(e, dk * self.M * w)
         return t, alpha, cont
@@ -304,10 +333,23 @@ class BeliefDAG:
     def value(self, d: int, i: int) -> tuple[Fraction, Fraction, int]:
         """Return (V_{k-d}(b), P(miss T within k-d), chosen action) of node ``i`` at depth ``d``."""
         r = self.k - d
-        rv, av, _, a = self.vals[r][i]
+        rv, av, _, a = self.vals[r][i][:4]
         w = sum(self.nodes[i][1::2])
         dr = self.D ** r
-        return Fraction(rv, dr * self.L * w), Fraction(av, dr * w), a
+        return Fraction(rv, dr * self.L * self.Mc * w), Fraction(av, dr * w), a
+
+    def root_leaf_lower(self) -> Fraction:
+        """Σ_z P(z)·E[L0(leaf)] along σ^FO_k (0 unless terminal="mdp"): the part of T_k
+        that the leaves contribute, so T_k − this is the k-step cost of σ^FO_k."""
+        if self._cint is None:
+            return Fraction(0)
+        dk = self.D ** self.k
+        out = Fraction(0)
+        for pz, i in self.roots:
+            if not self.is_target[i]:
+                out += pz * Fraction(self.vals[self.k][i][4],
+                                     dk * self.Mc * sum(self.nodes[i][1::2]))
+        return out
 
     def strategy_choices(self) -> list[dict[int, int]]:
         """Return, per depth d < k, {node: chosen action} over the nodes σ^FO_k reaches."""
@@ -353,6 +395,8 @@ def closed(dag: BeliefDAG) -> bool:
     successors of all reachable beliefs are among the nodes: the belief MDP restricted
     to Allow is finite and fully known.
     """
+    if hasattr(dag, "is_closed"):
+        return dag.is_closed()
     return all(dag.edges[i] is not None for i in dag.layers[dag.k])
 
 
@@ -556,6 +600,7 @@ class IterationResult:
     upper_k: int
     dag: BeliefDAG = field(repr=False)
     closed: ClosedSolution | None = None
+    terminal: str = "zero"
 
 
 def _criterion(eps: Fraction, mode: str, t: Fraction, gap_paper: Fraction,
@@ -572,7 +617,8 @@ def _criterion(eps: Fraction, mode: str, t: Fraction, gap_paper: Fraction,
 def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
                time_limit: float | None = None, max_beliefs: int | None = None,
                max_k: int | None = None, progress=None, start: float | None = None,
-               exact_closure: bool = True) -> IterationResult:
+               exact_closure: bool = True, engine: str | None = None,
+               terminal: str = "zero") -> IterationResult:
     """Run the paper's Algorithm 1 exactly (k = 1, 2, … until a criterion or a limit).
 
     Stops when α_k·U_allow ≤ ε (``mode="add"``) or ≤ ε·T_k (``"mult"``) — the paper's
@@ -581,10 +627,45 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
     KeyboardInterrupt is turned into such a stop. With ``exact_closure``, once the
     belief MDP reachable under Allow turns out finite it is solved exactly
     (:func:`solve_closed`), which gives lower = upper. Paper: §4.4, Algorithm 1.
+
+    ``engine``: ``"fast"`` (the default, :data:`ENGINE`) starts with :class:`BeliefDAG`
+    and moves to ``fastiter.FastDAG`` (numpy, a layer at a time) once the frontier layer
+    reaches :data:`FAST_FROM` beliefs; the fast engine hands back to the reference one
+    for good whenever an int64 bound or a hash check fails. ``"reference"``: only
+    :class:`BeliefDAG`. Both give identical node ids, steps, values, strategies and
+    certificates.
+
+    ``terminal``: ``"zero"`` (the paper: V_0 = 0, so T_k = B^k(0)) or ``"mdp"``: the
+    leaves get L0(b) = Σ_s b(s)·V̲(s) with V̲ the exact corner values of
+    ``bounds.exact_corners`` (a sub-solution of the fully observable MDP, V̲ ≤ V_MDP), so
+    the lower bound is B^k(L0) ≥ B^k(0) = T_k, still ≤ optCost (B restricted to Allow is
+    monotone and B optCost ≤ optCost; L0 ≤ optCost). The strategy σ*_k is then optimal
+    for B^k(L0); its upper bounds use its own k-step cost (``Step.T`` − the leaf part).
+    Certificates are not written for it (the writer knows only zero leaves: reading
+    ``dag`` of the result raises).
     """
+    if terminal not in ("zero", "mdp"):
+        raise ValueError(f"unknown terminal {terminal!r} (zero, mdp)")
     start = time.monotonic() if start is None else start
     deadline = None if time_limit is None else start + time_limit
-    dag = BeliefDAG(problem, win, chain)
+    engine = ENGINE if engine is None else engine
+    if engine not in ("fast", "reference"):
+        raise ValueError(f"unknown engine {engine!r} (fast, reference)")
+    dag = None
+    corners = None
+    fast = engine == "fast"  # False once the fast engine handed over for good
+    if terminal == "mdp":
+        from .bounds import _float_corners, _winning_states, exact_corners
+
+        good = _winning_states(win, problem.target)
+        corners, _ = exact_corners(problem, win, _float_corners(problem, good))
+    if fast and FAST_FROM <= 0:
+        try:
+            dag = FastDAG(problem, win, chain, corners)
+        except NeedReference:
+            fast = False
+    if dag is None:
+        dag = BeliefDAG(problem, win, chain, corners)
     u_allow = chain.u_allow
     _, _, cont0 = dag.root_values()
     best_upper, best_k = cont0, 0
@@ -604,8 +685,17 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
         if max_k is not None and dag.k >= max_k:
             reason = "horizon limit"
             break
+        if fast and isinstance(dag, BeliefDAG) and len(dag.layers[dag.k]) >= FAST_FROM:
+            try:
+                dag = FastDAG.from_reference(dag)
+            except NeedReference:
+                fast = False
         try:
-            dag.advance(deadline, max_beliefs)
+            try:
+                dag.advance(deadline, max_beliefs)
+            except NeedReference:  # the fast engine hands over to the reference one
+                dag, fast = dag.to_reference(), False
+                dag.advance(deadline, max_beliefs)
         except LimitReached as e:
             reason = e.reason
             break
@@ -614,8 +704,9 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
             break
         try:
             t, alpha, cont = dag.root_values()
-            exact = t + cont
-            paper = t + alpha * u_allow
+            kcost = t - dag.root_leaf_lower()  # k-step cost of σ^FO_k (= t when "zero")
+            exact = kcost + cont
+            paper = kcost + alpha * u_allow
             step = Step(dag.k, t, alpha, paper, exact, dag.n_beliefs, len(dag.nodes),
                         time.monotonic() - start)
             if exact < best_upper:
@@ -652,5 +743,19 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
     if best_upper == lower:
         certified = True
         criterion = criterion or "lower = upper"
+    if corners is not None:
+        dag = _NoCertificate(dag)
     return IterationResult(lower, best_upper, upper_paper, history, certified, criterion,
-                           reason, best_strategy, best_k, dag, closed_sol)
+                           reason, best_strategy, best_k, dag, closed_sol, terminal)
+
+
+class _NoCertificate:
+    """The DAG of a terminal="mdp" run: its R values include the leaves' L0, which the
+    certificate writer and checker do not know (only zero leaves); refuse clearly."""
+
+    def __init__(self, dag):
+        self._dag = dag
+
+    def __getattr__(self, name):
+        raise RuntimeError("no certificate for terminal='mdp': the certificate format "
+                           "has zero leaves only (run with terminal='zero' to certify)")
