@@ -167,10 +167,13 @@ class _Model:
         key = (u, a)
         got = self._upd.get(key)
         if got is None:
-            post: dict[int, set] = {}
-            for s in u:
-                for t, _ in self.problem.succ[s][a]:
-                    post.setdefault(self.obs[t], set()).add(t)
+            from .bottom import kit_of
+
+            ss = kit_of(self).succsets[a]
+            post: dict[int, list] = {}
+            obs = self.obs
+            for t in frozenset().union(*[ss[s] for s in u]):
+                post.setdefault(obs[t], []).append(t)
             got = self._upd[key] = {z: frozenset(v) for z, v in post.items()}
         return got
 
@@ -312,8 +315,6 @@ class _Upper:
 
     def best(self, b: _Belief) -> tuple[float, int]:
         z = b.z
-        if self.bottom is not None:
-            self.bottom.ensure(b.u)
         if not self.val[z].n:
             return math.inf, -1
         vals = self.val[z].view @ b.x
@@ -456,70 +457,18 @@ def exact_corners(problem, win, fv: np.ndarray) -> tuple[dict[int, Fraction], Fr
     return out, h
 
 
-def _attractor_policy(m: _Model, win, sup) -> dict:
-    """Return a deterministic support policy that reaches T a.s. from the supports it covers.
+def _allowed_supports(m: _Model, win, deadline: float | None = None) -> list | None:
+    """Return the non-target winning supports reachable from the initial ones under Allow (BFS).
 
-    Backward attractor on supports: U gets action a ∈ Allow(U) once every successor
-    support of a is inside T, already solved, or U itself, and in the last case every
-    pair (s, U) reaches a pair leaving U (graph check inside U). Candidate actions are
-    tried in the order of the corner-free one-step cost. Supports only solvable through
-    longer cycles stay uncovered.
+    None once ``deadline`` (monotonic) passes.
     """
-    problem = m.problem
-    target = problem.target
-    obs = problem.obs
-    solved: dict = {}
-    todo = [u for u in sup if not u <= target]
-    changed = True
-    while changed:
-        changed = False
-        rest = []
-        for u in todo:
-            got = None
-            for a in win.allow[u]:
-                upd = m.update(u, a)
-                if not all(v <= target or v in solved or v == u for v in upd.values()):
-                    continue
-                self_z = [z for z, v in upd.items() if v == u]
-                if self_z:
-                    # inside-U chain: (s) -> (t) for t with Update = U; exit otherwise
-                    zself = self_z[0]
-                    exitp = set()
-                    edges: dict[int, list[int]] = {}
-                    for s in u:
-                        for t, _ in problem.succ[s][a]:
-                            if obs[t] == zself:
-                                edges.setdefault(t, []).append(s)
-                            else:
-                                exitp.add(s)
-                    ok = set(exitp)
-                    stack = list(exitp)
-                    while stack:
-                        t = stack.pop()
-                        for s in edges.get(t, ()):
-                            if s not in ok:
-                                ok.add(s)
-                                stack.append(s)
-                    if len(ok) != len(u):
-                        continue
-                got = a
-                break
-            if got is None:
-                rest.append(u)
-            else:
-                solved[u] = got
-                changed = True
-        todo = rest
-    return solved
-
-
-def _allowed_supports(m: _Model, win) -> list:
-    """Return the non-target winning supports reachable from the initial ones under Allow (BFS)."""
     target = m.problem.target
     sup = list(dict.fromkeys(u for u in win.initial if u in win.win and not u <= target))
     seen = set(sup)
     i = 0
     while i < len(sup):
+        if deadline is not None and (i & 255) == 0 and time.monotonic() > deadline:
+            return None
         u = sup[i]
         i += 1
         for a in win.allow[u]:
@@ -530,455 +479,22 @@ def _allowed_supports(m: _Model, win) -> list:
     return sup
 
 
-def _support_policy_greedy(m: _Model, win, deadline: float | None):
-    """Return (supports, policy {U: a}, x {(s,U): float}) of a proper support-based policy.
-
-    Policy iteration on the pair chain (s, U) → (t, Update(U, O(t), π(U))) over the
-    winning supports reachable under Allow from the initial ones, started from the uniform
-    σ_allow (greedy step); improper supports (some pair cannot reach T) try other actions.
-    Supports left improper get no policy.
-    """
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spl
-
-    problem = m.problem
-    target = problem.target
-    sup = _allowed_supports(m, win)
-    pidx = {}
-    for u in sup:
-        for s in sorted(u):
-            pidx[(s, u)] = len(pidx)
-    npair = len(pidx)
-
-    def rows_of(u, a, s):
-        upd = m.update(u, a)
-        out = []
-        for t, q in problem.succ[s][a]:
-            if t in target:
-                continue
-            out.append((pidx[(t, upd[problem.obs[t]])], float(q)))
-        return out
-
-    def evaluate(mix):
-        """mix[U] = list of (action, weight); returns x (nan where improper)."""
-        ri, ci, pv = [], [], []
-        c = np.zeros(npair)
-        for u in sup:
-            for s in u:
-                k = pidx[(s, u)]
-                for a, w in mix[u]:
-                    c[k] += w * float(problem.cost[s][a])
-                    for j, q in rows_of(u, a, s):
-                        ri.append(k)
-                        ci.append(j)
-                        pv.append(w * q)
-        # graph check: pairs that reach the target (some row mass leaving to T)
-        exitm = np.ones(npair)
-        mat = sp.csr_matrix((pv, (ri, ci)), shape=(npair, npair))
-        rs = np.asarray(mat.sum(axis=1)).ravel()
-        good = rs < 1 - 1e-12
-        # backward propagation of "reaches T"
-        matT = mat.T.tocsr()
-        reach = good.copy()
-        frontier = np.nonzero(reach)[0]
-        while len(frontier):
-            nxt = np.unique(matT[frontier].indices)
-            nxt = nxt[~reach[nxt]]
-            reach[nxt] = True
-            frontier = nxt
-        del exitm
-        x = np.full(npair, np.nan)
-        ok = np.nonzero(reach)[0]
-        if len(ok):
-            sub = mat[ok][:, ok]
-            a = sp.identity(len(ok), format="csc") - sub.tocsc()
-            x[ok] = spl.spsolve(a, c[ok]) if len(ok) > 1 else c[ok] / a.toarray()[0, 0]
-        return x, reach
-
-    uniform = {u: [(a, 1.0 / len(win.allow[u])) for a in win.allow[u]] for u in sup}
-    x, reach = evaluate(uniform)
-    if not reach.all():
-        raise RuntimeError("σ_allow does not reach the target almost surely")
-
-    def q_of(x, u, a):
-        tot = 0.0
-        for s in u:
-            tot += float(problem.cost[s][a]) + sum(q * x[j] for j, q in rows_of(u, a, s))
-        return tot
-
-    best_pol = None
-    best_x = None
-    pol = {}
-    for u in sup:
-        pol[u] = min(win.allow[u], key=lambda a: q_of(x, u, a))
-    tried = {u: {pol[u]} for u in sup}
-    xprev = x
-    for rnd in range(30):
-        if deadline is not None and time.monotonic() > deadline and best_pol is not None:
-            break
-        xx, reach = evaluate({u: [(a, 1.0)] for u, a in pol.items()})
-        badsup = {u for u in sup if not all(reach[pidx[(s, u)]] for s in u)}
-        if badsup:
-            changed = False
-            for u in badsup:
-                rest = [a for a in win.allow[u] if a not in tried[u]]
-                if rest:
-                    a = min(rest, key=lambda a: q_of(xprev, u, a))
-                    tried[u].add(a)
-                    pol[u] = a
-                    changed = True
-            if not changed:
-                break
-            continue
-        best_pol, best_x = dict(pol), xx
-        xprev = xx
-        changed = False
-        for u in sup:
-            cur = q_of(xx, u, pol[u])
-            for a in win.allow[u]:
-                if a != pol[u] and q_of(xx, u, a) < cur - 1e-9 * (1 + abs(cur)):
-                    pol[u] = a
-                    cur = q_of(xx, u, a)
-                    changed = True
-        if not changed:
-            break
-        tried = {u: {pol[u]} for u in sup}
-    if best_pol is None:
-        return sup, {}, {}
-    xs = {p: float(best_x[k]) for p, k in pidx.items()}
-    return sup, best_pol, xs
-
-
-def _support_policy(m: _Model, win, deadline: float | None):
-    """Return (supports, ctrl, x) of an almost-sure deterministic support controller.
-
-    ``ctrl[U]`` is a list of actions: node (U, j) plays ``ctrl[U][j]`` and moves to node
-    (U', (j + 1) mod |ctrl[U']|) for the successor support U'. A list of length one is a
-    plain support-based action; longer lists cycle through Allow(U) (a deterministic
-    stand-in for the uniform σ_allow, used where no single action keeps the play almost
-    sure). Start: the attractor policy where it applies, cycling elsewhere; then greedy
-    improvement rounds (a support switches to one action when that lowers Σ_s Q and the
-    chain stays almost sure). ``x[(s, U, j)]`` are the float values; ctrl is empty when
-    even the cycling controller is not almost sure.
-    """
-    import scipy.sparse as sp
-    import scipy.sparse.linalg as spl
-
-    problem = m.problem
-    target = problem.target
-    sup = _allowed_supports(m, win)
-    pol0 = _attractor_policy(m, win, sup)
-    ctrl = {u: ([pol0[u]] if u in pol0 else list(win.allow[u])) for u in sup}
-
-    def evaluate(ctrl):
-        pidx = {}
-        for u in sup:
-            for j in range(len(ctrl[u])):
-                for s in u:
-                    pidx[(s, u, j)] = len(pidx)
-        n = len(pidx)
-        ri, ci, pv = [], [], []
-        c = np.zeros(n)
-        exitp = np.zeros(n, dtype=bool)
-        for u in sup:
-            ku = len(ctrl[u])
-            for j, a in enumerate(ctrl[u]):
-                upd = m.update(u, a)
-                for s in u:
-                    k = pidx[(s, u, j)]
-                    c[k] = float(problem.cost[s][a])
-                    for t, q in problem.succ[s][a]:
-                        if t in target:
-                            exitp[k] = True
-                            continue
-                        u2 = upd[problem.obs[t]]
-                        ri.append(k)
-                        ci.append(pidx[(t, u2, (j + 1) % len(ctrl[u2]))])
-                        pv.append(float(q))
-            del ku
-        mat = sp.csr_matrix((pv, (ri, ci)), shape=(n, n))
-        matT = mat.T.tocsr()
-        reach = exitp.copy()
-        frontier = np.nonzero(reach)[0]
-        while len(frontier):
-            nxt = np.unique(matT[frontier].indices)
-            nxt = nxt[~reach[nxt]]
-            reach[nxt] = True
-            frontier = nxt
-        if not reach.all():
-            return None, pidx, reach
-        a_ = sp.identity(n, format="csc") - mat.tocsc()
-        x = np.atleast_1d(spl.spsolve(a_, c) if n > 1 else c / a_.toarray()[0, 0])
-        return x, pidx, reach
-
-    x, pidx, reach = evaluate(ctrl)
-    if x is None:
-        return sup, {}, {}
-    best = (dict(ctrl), x, pidx)
-    for _rnd in range(30):
-        if deadline is not None and time.monotonic() > deadline:
-            break
-        ctrl, x, pidx = dict(best[0]), best[1], best[2]
-        changed = {}
-        for u in sup:
-            cur = min(sum(x[pidx[(s, u, j)]] for s in u) for j in range(len(ctrl[u])))
-            for a in win.allow[u]:
-                upd = m.update(u, a)
-                q = 0.0
-                for s in u:
-                    q += float(problem.cost[s][a])
-                    for t, w in problem.succ[s][a]:
-                        if t not in target:
-                            u2 = upd[problem.obs[t]]
-                            q += float(w) * x[pidx[(t, u2, 1 % len(ctrl[u2]))]]
-                if q < cur - 1e-9 * (1 + abs(cur)):
-                    cur = q
-                    changed[u] = [a]
-        if not changed:
-            break
-        trial = dict(ctrl)
-        trial.update(changed)
-        x2, p2, reach = evaluate(trial)
-        if x2 is None:
-            badsup = {u for u in changed
-                      if not all(reach[p2[(s, u, 0)]] for s in u)}
-            for u in badsup:
-                del changed[u]
-            if not changed:
-                break
-            trial = dict(ctrl)
-            trial.update(changed)
-            x2, p2, reach = evaluate(trial)
-            if x2 is None:
-                break
-        best = (trial, x2, p2)
-    ctrl, x, pidx = best
-    xs = {key: float(x[k]) for key, k in pidx.items()}
-    return sup, ctrl, xs
-
-
 class _Bottom:
-    """Support-based bottom nodes, built lazily: π(U) per winning support, value x(s, U).
+    """The support-based bottom nodes (filled by ``bottom.preload_arrays``).
 
-    ``ensure(U)`` explores the supports reachable from U under π (new supports start with
-    the greedy action for the corner values, Σ_{s∈U} c(s,a) + Σ_t δ(s,a,t)·corner(t)),
-    checks that every new pair reaches T or an already evaluated pair (else tries the next
-    action of an offending support), solves the new pairs' linear system (floats, earlier
-    values fixed), runs a few improvement rounds among actions whose successor supports are
-    known, and adds one controller node per new support.
+    ``pol[U]`` is the action of the node (U, 0), ``node_of[U]`` its index in the controller.
+    Supports outside the bottom controller get no node: beliefs on them are only valued
+    through nodes the search adds (upper = ∞ until then).
     """
 
     def __init__(self, m: _Model, win, upper: _Upper, corner: np.ndarray):
         self.m, self.win, self.upper, self.corner = m, win, upper, corner
         self.pol: dict = {}
-        self.x: dict = {}
         self.node_of: dict = {}
-        self._busy = False
-
-    def preload(self, sup, ctrl, xs) -> None:
-        m, up = self.m, self.upper
-        new = [u for u in sup if u in ctrl]
-        ids = {}
-        for u in new:
-            z = m.obs[min(u)]
-            for j, a in enumerate(ctrl[u]):
-                alpha = np.zeros(len(m.cls[z]))
-                bad = np.ones(len(m.cls[z]), dtype=bool)
-                for s in u:
-                    alpha[m.pos[s]] = xs[(s, u, j)]
-                    bad[m.pos[s]] = False
-                ids[(u, j)] = len(up.nodes)
-                up.nodes.append((z, a, {}))
-                up.alpha.append((alpha, bad))
-            self.node_of[u] = ids[(u, 0)]
-            self.pol[u] = ctrl[u][0]
-            for s in u:
-                self.x[(s, u)] = xs[(s, u, 0)]
-        for u in new:
-            for j, a in enumerate(ctrl[u]):
-                i = ids[(u, j)]
-                z, _, nxt = up.nodes[i]
-                for z2, u2 in m.update(u, a).items():
-                    if z2 not in m.tobs:
-                        nxt[z2] = ids[(u2, (j + 1) % len(ctrl[u2]))]
-                alpha, bad = up.alpha[i]
-                up.val[z].add(np.where(bad, 0.0, alpha))
-                up.bad[z].add(bad.astype(float))
-                up.ids[z].append(i)
-        self.preloaded = True
-
-    preloaded = False
+        self.preloaded = False
 
     def ensure(self, u0) -> None:
-        if u0 in self.node_of or self._busy or u0 <= self.m.target or self.preloaded:
-            return
-        self._busy = True
-        try:
-            self._ensure(u0)
-        finally:
-            self._busy = False
-
-    def _ensure(self, u0) -> None:
-        import scipy.sparse as sp
-        import scipy.sparse.linalg as spl
-
-        m, p, target = self.m, self.m.problem, self.m.target
-        pol = dict()
-        tried: dict = {}
-        for _round in range(60):
-            # explore new supports under the tentative policy
-            new, seen = [u0], {u0}
-            i = 0
-            while i < len(new):
-                u = new[i]
-                i += 1
-                if u not in pol:
-                    pol[u] = self._greedy(u)
-                    tried.setdefault(u, set()).add(pol[u])
-                for z2, u2 in m.update(u, pol[u]).items():
-                    if z2 in m.tobs or u2 in self.node_of or u2 in seen:
-                        continue
-                    seen.add(u2)
-                    new.append(u2)
-            pidx = {}
-            for u in new:
-                for s in sorted(u):
-                    pidx[(s, u)] = len(pidx)
-            n = len(pidx)
-            ri, ci, pv = [], [], []
-            c = np.zeros(n)
-            exitp = np.zeros(n, dtype=bool)
-            for u in new:
-                a = pol[u]
-                upd = m.update(u, a)
-                for s in u:
-                    k = pidx[(s, u)]
-                    c[k] = float(p.cost[s][a])
-                    for t, q in p.succ[s][a]:
-                        if t in target:
-                            exitp[k] = True
-                            continue
-                        u2 = upd[m.obs[t]]
-                        if u2 in self.node_of:
-                            c[k] += float(q) * self.x[(t, u2)]
-                            exitp[k] = True
-                        else:
-                            ri.append(k)
-                            ci.append(pidx[(t, u2)])
-                            pv.append(float(q))
-            mat = sp.csr_matrix((pv, (ri, ci)), shape=(n, n))
-            matT = mat.T.tocsr()
-            reach = exitp.copy()
-            frontier = np.nonzero(reach)[0]
-            while len(frontier):
-                nxt = np.unique(matT[frontier].indices)
-                nxt = nxt[~reach[nxt]]
-                reach[nxt] = True
-                frontier = nxt
-            badsup = [u for u in new if not all(reach[pidx[(s, u)]] for s in u)]
-            if badsup:
-                changed = False
-                for u in badsup:
-                    a = self._greedy(u, tried.get(u, ()))
-                    if a is not None:
-                        tried[u].add(a)
-                        pol[u] = a
-                        changed = True
-                if not changed:
-                    return  # no proper support policy found from u0: no bottom node
-                continue
-            a_ = sp.identity(n, format="csc") - mat.tocsc()
-            xv = spl.spsolve(a_, c) if n > 1 else c / a_.toarray()[0, 0]
-            xv = np.atleast_1d(xv)
-            for u in new:
-                self.pol[u] = pol[u]
-                for s in u:
-                    self.x[(s, u)] = float(xv[pidx[(s, u)]])
-            self._improve(new)
-            self._nodes(new)
-            return
-
-    def _improve(self, new, rounds: int = 3) -> None:
-        """Greedy improvement of π on ``new`` among actions with evaluated successors."""
-        m, p, target = self.m, self.m.problem, self.m.target
-        newset = set(new)
-        for _ in range(rounds):
-            changed = {}
-            for u in new:
-                best = None
-                for a in self.win.allow[u]:
-                    upd = m.update(u, a)
-                    if any(z2 not in m.tobs and (u2 not in newset and u2 not in self.node_of)
-                           for z2, u2 in upd.items()):
-                        continue
-                    q = 0.0
-                    for s in u:
-                        q += float(p.cost[s][a])
-                        for t, w in p.succ[s][a]:
-                            if t not in target:
-                                q += float(w) * self.x[(t, upd[m.obs[t]])]
-                    if best is None or q < best[0] - 1e-9 * (1 + abs(best[0])):
-                        best = (q, a)
-                if best is not None and best[1] != self.pol[u]:
-                    cur = sum(self.x[(s, u)] for s in u)
-                    if best[0] < cur - 1e-9 * (1 + abs(cur)):
-                        changed[u] = best[1]
-            if not changed:
-                return
-            old = {u: self.pol[u] for u in changed}
-            self.pol.update(changed)
-            if not self._reeval(new):
-                self.pol.update(old)
-                self._reeval(new)
-                return
-
-    def _reeval(self, new) -> bool:
-        import scipy.sparse as sp
-        import scipy.sparse.linalg as spl
-
-        m, p, target = self.m, self.m.problem, self.m.target
-        pidx = {}
-        for u in new:
-            for s in sorted(u):
-                pidx[(s, u)] = len(pidx)
-        n = len(pidx)
-        ri, ci, pv = [], [], []
-        c = np.zeros(n)
-        exitp = np.zeros(n, dtype=bool)
-        for u in new:
-            a = self.pol[u]
-            upd = m.update(u, a)
-            for s in u:
-                k = pidx[(s, u)]
-                c[k] = float(p.cost[s][a])
-                for t, q in p.succ[s][a]:
-                    if t in target:
-                        exitp[k] = True
-                        continue
-                    u2 = upd[m.obs[t]]
-                    if (t, u2) in pidx:
-                        ri.append(k)
-                        ci.append(pidx[(t, u2)])
-                        pv.append(float(q))
-                    else:
-                        c[k] += float(q) * self.x[(t, u2)]
-                        exitp[k] = True
-        mat = sp.csr_matrix((pv, (ri, ci)), shape=(n, n))
-        matT = mat.T.tocsr()
-        reach = exitp.copy()
-        frontier = np.nonzero(reach)[0]
-        while len(frontier):
-            nxt = np.unique(matT[frontier].indices)
-            nxt = nxt[~reach[nxt]]
-            reach[nxt] = True
-            frontier = nxt
-        if not reach.all():
-            return False
-        a_ = sp.identity(n, format="csc") - mat.tocsc()
-        xv = np.atleast_1d(spl.spsolve(a_, c) if n > 1 else c / a_.toarray()[0, 0])
-        for (s, u), k in pidx.items():
-            self.x[(s, u)] = float(xv[k])
-        return True
+        """Nothing to build lazily: the bottom controller is complete once preloaded."""
 
 
 # ---------------------------------------------------------------------------------------
@@ -1105,28 +621,34 @@ class _Search:
 # ---------------------------------------------------------------------------------------
 # Stage 3: exact certification.
 
-def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int]):
+def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int],
+                  m: _Model | None = None, deadline: float | None = None):
     """Return an exact :class:`FSC` (values on reachable pairs) or None.
 
     ``nodes[i] = (z, a, next)`` (next over non-target observations), ``alpha[i]`` the
-    float values over class z; ``init[z0]`` the initial node.
+    float values over class z; ``init[z0]`` the initial node. With the float model ``m``
+    the check runs vectorised in int64 (``bottom.certify_fsc``) and falls back to the
+    Fraction path below only when that check cannot decide; past ``deadline`` (monotonic)
+    the vectorised check returns None (bounded work per call).
     """
     from .chain import solve_rows
 
     target = problem.target
     obs = problem.obs
-    # Target observations get one absorbing node each.
-    tnode: dict[int, int] = {}
-    fnodes: list[tuple[int, dict[int, int]]] = []
-    remap: dict[int, int] = {}
+    fast = None
+    if m is not None:
+        from .bottom import Timeout, certify_fsc
 
-    def node_id(i):
-        j = remap.get(i)
-        if j is None:
-            j = remap[i] = len(fnodes)
-            fnodes.append(None)
-        return j
-
+        try:
+            fast = certify_fsc(problem, m, nodes, alpha, init, deadline)
+        except Timeout:
+            return None
+        if fast is False:
+            return None  # improper or incomplete: the Fraction path would reject it too
+        if isinstance(fast, dict):
+            return _fsc_from_values(problem, nodes, init, fast)
+        if fast > 20000 or (deadline is not None and time.monotonic() > deadline):
+            return None  # undecided in int64 and too large for the Fraction path
     pairs = []
     seen = set()
     roots = []
@@ -1207,9 +729,36 @@ def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int]
             x, _ = solve_rows(rows, list(rows))
         except ArithmeticError:
             return None
+    return _fsc_from_values(problem, nodes, init,
+                            {(n, s): (Fraction(0) if s in target else x[(n, s)])
+                             for (n, s) in pairs})
+
+
+def _fsc_from_values(problem, nodes: list[tuple], init: dict[int, int], xv: dict):
+    """Return the :class:`FSC` of the nodes reachable from ``init`` with pair values ``xv``.
+
+    Nodes are renumbered in the order of ``xv``'s pairs (then of discovery); target
+    observations get one absorbing node each, with value 0 on their class.
+    """
+    target = problem.target
+    obs = problem.obs
+    tnode: dict[int, int] = {}
+    fnodes: list = []
+    remap: dict[int, int] = {}
+
+    def node_id(i):
+        j = remap.get(i)
+        if j is None:
+            j = remap[i] = len(fnodes)
+            fnodes.append(None)
+        return j
+
+    roots = [obs[bel[0][0]] for _, bel in problem.initial_beliefs if obs[bel[0][0]] in init]
     values = {}
-    for (n, s) in pairs:
-        values[(node_id(n), s)] = Fraction(0) if s in target else x[(n, s)]
+    for (n, s), v in xv.items():
+        values[(node_id(n), s)] = v
+    for z in roots:
+        node_id(init[z])
     # build the node list (reachable nodes only); target observations to absorbing nodes
     order = list(remap)
     k = 0
@@ -1228,18 +777,25 @@ def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int]
         acts[j] = a
         nexts[j] = {zz: remap[m] for zz, m in nxt.items()}
     # target observations reachable from each node's action: absorbing nodes
+    texits: dict[tuple[int, int], list[tuple[int, int]]] = {}
     for n, j in list(remap.items()):
         z, a, nxt = nodes[n]
-        for s in _class(problem, z):
-            for t, _ in problem.succ[s].get(a, ()):
-                zt = obs[t]
-                if t in target and zt not in nexts[j]:
-                    if zt not in tnode:
-                        tnode[zt] = len(acts)
-                        en = problem.enabled(t)
-                        acts.append(en[0] if en else 0)
-                        nexts.append({zt: tnode[zt]})
-                    nexts[j][zt] = tnode[zt]
+        got = texits.get((z, a))
+        if got is None:
+            seen_t: dict[int, int] = {}
+            for s in _class(problem, z):
+                for t, _ in problem.succ[s].get(a, ()):
+                    if t in target and obs[t] not in seen_t:
+                        seen_t[obs[t]] = t
+            got = texits[(z, a)] = list(seen_t.items())
+        for zt, t in got:
+            if zt not in nexts[j]:
+                if zt not in tnode:
+                    tnode[zt] = len(acts)
+                    en = problem.enabled(t)
+                    acts.append(en[0] if en else 0)
+                    nexts.append({zt: tnode[zt]})
+                nexts[j][zt] = tnode[zt]
     for zt, j in tnode.items():
         for t in _class(problem, zt):
             values[(j, t)] = Fraction(0)
@@ -1638,27 +1194,30 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         reason = "interrupted"
     except (RuntimeError, _Stop):
         pass
-    # The support-based continuation (bottom nodes).
-    sdead = None if deadline is None else time.monotonic() + 0.2 * max(0.0, deadline - time.monotonic())
+    # The support-based continuation (bottom nodes): a proper support controller over the
+    # supports reachable under Allow (vectorised, bottom.py), else built lazily per support.
+    from .bottom import preload_arrays, support_controller
+
+    def left():
+        return math.inf if deadline is None else max(0.0, deadline - time.monotonic())
+
+    sdead = None if deadline is None else time.monotonic() + 0.25 * left()
     upper = _Upper(m)
     bottom = _Bottom(m, win, upper, fv)
     upper.bottom = bottom
-    work = (_win_size(win) * len(m.problem.actions) if getattr(win, "state_level", False)
-            else sum(len(u) * len(win.allow[u]) for u in win.win if u in win.allow))
-    sup, pol, xs = ([], {}, {})
-    if work <= 100_000:
+    t_sup = time.monotonic()
+    sup = _allowed_supports(m, win, sdead)
+    got = None
+    if sup is not None:
         try:
-            sup, pol, xs = _support_policy_greedy(m, win, sdead)
+            got = support_controller(m, win, sup, fv, sdead)
         except RuntimeError:
-            pol = {}
-        if pol and all(u in pol for u in sup):
-            pol = {u: [a] for u, a in pol.items()}
-            xs = {(s, u, 0): v for (s, u), v in xs.items()}
-        else:
-            pol = {}
-    if not pol:
-        sup, pol, xs = _support_policy(m, win, sdead)
-    bottom.preload(sup, pol, xs)
+            got = None
+    if got is not None:
+        preload_arrays(bottom, *got)
+        stats["bottom"] = {"supports": len(sup), "nodes": got[1].nnode, "pairs": got[1].npair,
+                           "cycling": int(sum(1 for c in got[1].ctrl if len(c) > 1)),
+                           "seconds": round(time.monotonic() - t_sup, 3)}
     lower = _Lower(m, fv)
     search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
 
@@ -1671,7 +1230,9 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                 init[b.z] = j
         t0 = time.monotonic()
         if len(init) == len(search.roots):
-            fsc = certify_upper(problem, upper.nodes, upper.alpha, init)
+            udead = None if cdead is None else time.monotonic() + 0.5 * max(
+                0.0, cdead - time.monotonic())
+            fsc = certify_upper(problem, upper.nodes, upper.alpha, init, m, udead)
             if fsc is not None:
                 hi = fsc.upper(problem)
                 if hi < best_upper:
@@ -1688,7 +1249,10 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         report(search.trials, best_lower, best_upper, True, len(best_sub.points),
                len(best_fsc.actions) if best_fsc else 0)
 
-    certify(None)
+    # first certification: bounded by a tenth of the remaining time (the corner lower
+    # bound and the bottom controller's upper bound, before any search)
+    certify(None if deadline is None else time.monotonic() + 0.1 * left())
+    stats["t_first_trial"] = round(time.monotonic() - start, 3)
     goal = 0.5
     chunk = 20.0
     try:
@@ -1704,14 +1268,16 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                 reason = "time limit"
                 break
             # search in growing chunks, certifying after each (anytime certified bounds)
+            # each chunk leaves a quarter of what remains for its certification (with a
+            # time limit the last certification ends by the deadline)
             sdl = now + chunk if deadline is None else min(now + chunk,
-                                                           now + 0.8 * (deadline - now))
+                                                           now + 0.75 * (deadline - now))
             chunk *= 2
             t0 = search.trials
             search.run(sdl, progress, start, goal)
             lo, hi = search.bounds()
             cd = time.monotonic() + max(30.0, chunk / 2)
-            certify(cd if deadline is None else max(min(deadline, cd), time.monotonic() + 30))
+            certify(cd if deadline is None else min(deadline, cd))
             if search.trials == t0 and (deadline is None or time.monotonic() < sdl):
                 goal *= 0.5  # float target met but the exact one not: tighten
                 if goal < 1e-6:
