@@ -33,6 +33,7 @@ from fractions import Fraction
 import numpy as np
 
 _LIM = 1 << 62
+_DEBUG = False
 _DENSE = 40_000_000  # entries of a dense int64 lookup table (320 MB at most)
 
 
@@ -158,10 +159,17 @@ def _reach_back(n: int, src: np.ndarray, dst: np.ndarray, start: np.ndarray) -> 
 # The support controller.
 
 class _Supports:
-    """Winning supports reachable under Allow, with their states laid out contiguously."""
+    """Controller supports (node sets) with their states laid out contiguously.
 
-    def __init__(self, m, win, sup: list):
+    Support mode: the winning supports reachable under Allow, ``update`` = the support
+    update, ``allow`` = Allow(U). Class mode: the whole non-target observation classes,
+    ``update(U, a)`` = the classes reached, ``allow`` = the enabled actions.
+    """
+
+    def __init__(self, m, win, sup: list, allow: list | None = None, update=None):
         self.m, self.win, self.sup = m, win, sup
+        self.allow = allow if allow is not None else [tuple(win.allow[u]) for u in sup]
+        self.update = update if update is not None else m.update
         n = m.n
         self.sid = {u: i for i, u in enumerate(sup)}
         st = [np.array(sorted(u), dtype=np.int64) for u in sup]
@@ -174,8 +182,8 @@ class _Supports:
         na, nz = len(m.problem.actions), m.problem.n_obs
         keys, vals = [], []
         for i, u in enumerate(sup):
-            for a in win.allow[u]:
-                for z, u2 in m.update(u, a).items():
+            for a in self.allow[i]:
+                for z, u2 in self.update(u, a).items():
                     if z in m.tobs:
                         continue
                     j = self.sid.get(u2)
@@ -314,53 +322,142 @@ def _q_all(S: _Supports, kit: Kit, ch: _Chain, x: np.ndarray, acts: dict) -> dic
     return out
 
 
-def support_controller(m, win, sup: list, corner: np.ndarray, deadline: float | None,
-                       max_tries: int = 3, rounds: int = 30):
+def class_supports(m, win):
+    """Return the class-mode :class:`_Supports` (one support per non-target observation
+    class) when every non-target state is winning, else None."""
+    from .bounds import _winning_states
+
+    p = m.problem
+    good = _winning_states(win, p.target)
+    if len(good) + len(p.target) < p.n_states:
+        return None
+    cls = {z: frozenset(int(s) for s in st) for z, st in m.cls.items() if z not in m.tobs}
+    sup = [cls[z] for z in sorted(cls)]
+    allow = [tuple(p.enabled(min(u))) for u in sup]
+    kit = kit_of(m)
+
+    def update(u, a):
+        ss = kit.succsets[a]
+        zs = {int(kit.obs[t]) for t in frozenset().union(*[ss[s] for s in u])}
+        return {z: cls[z] for z in zs if z in cls}
+
+    return _Supports(m, win, sup, allow, update)
+
+
+def _uniform_values(S: _Supports, kit: Kit, ch1: _Chain, acts: dict, allow: list):
+    """Float values of the uniform σ_allow on the support chain (pairs (s, U)), or None.
+
+    ``ch1`` is any single-action chain (its layout: one node per support). None when the
+    chain does not reach T from every pair (then it has no finite value).
+    """
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spl
+
+    K = len(S.sup)
+    share = np.array([1.0 / len(al) for al in allow])
+    n = ch1.npair
+    c = np.zeros(n)
+    src, dst, pr = [], [], []
+    exitp = np.zeros(n, dtype=bool)
+    for a, uids in acts.items():
+        uids = np.asarray(uids, dtype=np.int64)
+        rows = np.concatenate([np.arange(S.off[u], S.off[u + 1]) for u in uids])
+        rsup = S.owner[rows]
+        st = S.states[rows]
+        c[rows] += share[rsup] * kit.cost[a][st]
+        own, t, q = _expand(kit.P[a], st)
+        tg = kit.tmask[t]
+        exitp[rows[own[tg]]] = True
+        own, t, q = own[~tg], t[~tg], q[~tg]
+        u2 = S.next_support(rsup[own], a, kit.obs[t])
+        src.append(rows[own])
+        dst.append(ch1.poff[ch1.first[u2]] + (S.pos(u2, t) - S.off[u2]))
+        pr.append(q * share[rsup[own]])
+    src = np.concatenate(src) if src else np.zeros(0, dtype=np.int64)
+    dst = np.concatenate(dst) if dst else np.zeros(0, dtype=np.int64)
+    pr = np.concatenate(pr) if pr else np.zeros(0)
+    if not _reach_back(n, src, dst, exitp).all():
+        return None
+    mat = sp.csc_matrix((pr, (src, dst)), shape=(n, n))
+    a_ = sp.identity(n, format="csc") - mat
+    del K
+    return np.atleast_1d(spl.spsolve(a_, c) if n > 1 else c / a_.toarray()[0, 0])
+
+
+def support_controller(m, win, sup, corner: np.ndarray, deadline: float | None,
+                       rounds: int = 30, min_gain: float = 1e-3):
     """Return (supports, chain, x) of a proper support controller (see the module docstring).
 
-    ``None`` when even cycling through Allow everywhere is not proper (or the deadline
-    passed before a proper controller was found).
+    ``sup``: the list of supports, or a ready :class:`_Supports` (class mode). ``None``
+    when even cycling through Allow everywhere is not proper (or the deadline passed
+    before a proper controller was found).
     """
     kit = kit_of(m)
-    S = _Supports(m, win, sup)
+    S = sup if isinstance(sup, _Supports) else _Supports(m, win, sup)
+    sup = S.sup
     K = len(sup)
-    allow = [tuple(win.allow[u]) for u in sup]
+    allow = S.allow
     acts: dict[int, list[int]] = {}
     for i, al in enumerate(allow):
         for a in al:
             acts.setdefault(a, []).append(i)
-    # greedy single action for the corner values (state-level one-step look-ahead); the
-    # actions of each support ranked by that value
-    cv = np.where(kit.tmask, 0.0, corner)
-    qc = np.full((K, kit.na), np.inf)
-    for a, uids in acts.items():
-        g = kit.cost[a] + kit.P[a] @ cv
-        gs = np.add.reduceat(g[S.states], S.off[:-1]) if K else np.zeros(0)
-        uids = np.asarray(uids)
-        qc[uids, a] = gs[uids]
-    rank = np.argsort(qc, axis=1, kind="stable")
-    ctrl = [[int(rank[i, 0])] for i in range(K)]
-    tries = np.zeros(K, dtype=np.int64)
-    cycling = np.zeros(K, dtype=bool)
+    # the actions of each support ranked by Σ_s Q for the corner values (one-step
+    # look-ahead), else for the values of the uniform σ_allow on the support chain
+    # (policy iteration's first step); improper supports move down their ranking, then
+    # cycle through Allow
     ch = None
-    while True:
-        ch = _Chain(S, kit, ctrl)
-        reach = ch.proper()
-        if reach.all():
+    for how in ("corner", "uniform"):
+        qc = np.full((K, kit.na), np.inf)
+        if how == "corner":
+            cv = np.where(kit.tmask, 0.0, corner)
+            for a, uids in acts.items():
+                g = kit.cost[a] + kit.P[a] @ cv
+                gs = np.add.reduceat(g[S.states], S.off[:-1]) if K else np.zeros(0)
+                uids = np.asarray(uids)
+                qc[uids, a] = gs[uids]
+        else:
+            ch1 = _Chain(S, kit, [[allow[i][0]] for i in range(K)])  # one node per support
+            xu = _uniform_values(S, kit, ch1, acts, allow)
+            if xu is None:
+                return None
+            for a, v in _q_all(S, kit, ch1, xu, acts).items():
+                ok = ~np.isnan(v)
+                qc[ok, a] = v[ok]
+        rank = np.argsort(qc, axis=1, kind="stable")
+        ctrl = [[int(rank[i, 0])] for i in range(K)]
+        tries = np.zeros(K, dtype=np.int64)
+        cycling = np.zeros(K, dtype=bool)
+        while True:
+            ch = _Chain(S, kit, ctrl)
+            reach = ch.proper()
+            if reach.all():
+                break
+            bad = np.unique(ch.node_sup[ch.pnode[~reach]])
+            new = bad[~cycling[bad]]
+            if _DEBUG:
+                print("bottom proper", how, len(bad), len(new), ch.npair, flush=True)
+            if deadline is not None and time.monotonic() > deadline:
+                return None
+            if not len(new):
+                ch = None
+                break
+            for i in new.tolist():
+                tries[i] += 1
+                if tries[i] < len(allow[i]):
+                    ctrl[i] = [int(rank[i, tries[i]])]
+                else:
+                    ctrl[i] = list(allow[i])
+                    cycling[i] = True
+        if ch is not None:
             break
-        bad = np.unique(ch.node_sup[ch.pnode[~reach]])
-        new = bad[~cycling[bad]]
-        if not len(new) or (deadline is not None and time.monotonic() > deadline):
-            return None
-        for i in new.tolist():
-            # improper support: its next-ranked single action, then cycling through Allow
-            tries[i] += 1
-            if tries[i] < min(max_tries, len(allow[i])):
-                ctrl[i] = [int(rank[i, tries[i]])]
-            else:
-                ctrl[i] = list(allow[i])
-                cycling[i] = True
+    if ch is None:
+        return None
     x = ch.solve()
+    init = sorted({S.sid.get(u, -1) for u in win.initial} - {-1})
+    if not init:  # class mode: the classes of the initial supports
+        z0 = {int(kit.obs[min(u)]) for u in win.initial}
+        init = [i for i, u in enumerate(sup) if int(kit.obs[min(u)]) in z0]
+    v_init = float(sum(x[ch.poff[ch.first[k]]:ch.poff[ch.first[k] + 1]].sum() for k in init))
     for _rnd in range(rounds):
         if deadline is not None and time.monotonic() > deadline:
             break
@@ -396,6 +493,12 @@ def support_controller(m, win, sup: list, corner: np.ndarray, deadline: float | 
                 break
         ctrl, ch = trial, ch2
         x = ch.solve()
+        v = float(sum(x[ch.poff[ch.first[k]]:ch.poff[ch.first[k] + 1]].sum() for k in init))
+        if v > v_init * (1 - min_gain):
+            break  # the initial supports' value no longer improves: leave the rest to search
+        v_init = v
+        if _DEBUG:
+            print("bottom round", _rnd, len(changed), ch.npair, float(x[0]), flush=True)
     return S, ch, x
 
 
@@ -417,7 +520,7 @@ def preload_arrays(bottom, S: _Supports, ch: _Chain, x: np.ndarray) -> None:
         a = int(ch.node_act[nd])
         nxt = {}
         j2 = (int(ch.node_j[nd]) + 1)
-        for z2, u2 in m.update(u, a).items():
+        for z2, u2 in S.update(u, a).items():
             if z2 not in m.tobs:
                 k2 = S.sid[u2]
                 nxt[z2] = base + int(ch.first[k2]) + j2 % int(ch.nlen[k2])
@@ -426,7 +529,7 @@ def preload_arrays(bottom, S: _Supports, ch: _Chain, x: np.ndarray) -> None:
         up.val[z].add(np.where(bad, 0.0, alpha))
         up.bad[z].add(bad.astype(float))
         up.ids[z].append(base + nd)
-        if ch.node_j[nd] == 0:
+        if ch.node_j[nd] == 0 and u not in bottom.node_of:
             bottom.node_of[u] = base + nd
             bottom.pol[u] = a
     bottom.preloaded = True

@@ -523,6 +523,7 @@ class _Search:
             self.roots.append((float(pz), _Belief(z, u, x, m.local(z, u))))
         self.trials = 0
         self.deadline = None
+        self.scale = 1.0  # threshold multiplier, lowered when trials stop changing anything
 
     def bounds(self) -> tuple[float, float]:
         lo = sum(p * self.L(b) for p, b in self.roots)
@@ -568,29 +569,54 @@ class _Search:
             alpha, bad = self.U.alpha_of(b.z, best[1], best[2])
             self.U.add_node(b.z, best[1], best[2], alpha, bad)
 
+    def _pick(self, a: int, b: _Belief, onpath: set):
+        """Return (weighted gap, P(z), child) of the child of (b, a) off the path with the
+        largest P(z)·(U − L), or None when there is none with a positive gap."""
+        _, kids = _succ(self.m, b, a)
+        best = None
+        for p, k in kids:
+            if _bkey(k) in onpath:
+                continue
+            g = p * (self.U(k) - self.L(k))
+            if best is None or g > best[0]:
+                best = (g, p, k)
+        if best is None or best[0] <= 0:
+            return None
+        return best
+
     def trial(self, b: _Belief, thresh: float) -> None:
+        """One trial from b: descend while the path-weighted gap w·(U − L) exceeds thresh.
+
+        w is the probability of the observations chosen so far (Goal-HSVI's excess gap for
+        total costs): deep beliefs reached with small probability stop the trial early.
+        """
         path = []
         onpath = set()
+        w = 1.0
+        before = (self.L.count, len(self.U.nodes))
         for _ in range(self.max_depth):
             onpath.add(_bkey(b))
             lo, hi = self.L(b), self.U(b)
-            if hi - lo <= thresh:
+            if w * (hi - lo) <= thresh:
+                path.append(b)  # the frontier belief is backed up too
                 break
             _, a = self.q_lower(b)
             self.backup_lower(b)
             path.append(b)
-            _, kids = _succ(self.m, b, a)
-            if not kids:
+            best = self._pick(a, b, onpath)
+            if best is None:
+                # the lower-greedy action only loops back onto the path (e.g. a belief that
+                # an action leaves unchanged): descend along the next action by Q_L instead
+                qs = sorted((c + sum(p * self.L(k) for p, k in kids), aa)
+                            for aa in self.win.allow[b.u] if aa != a
+                            for c, kids in (_succ(self.m, b, aa),))
+                for _, aa in qs:
+                    best = self._pick(aa, b, onpath)
+                    if best is not None:
+                        break
+            if best is None:
                 break
-            best = None
-            for p, k in kids:
-                if _bkey(k) in onpath:
-                    continue
-                g = p * (self.U(k) - self.L(k) - thresh)
-                if best is None or g > best[0]:
-                    best = (g, p, k)
-            if best is None or best[0] <= 0:
-                break
+            w *= best[1]
             b = best[2]
             if self.deadline is not None and time.monotonic() > self.deadline:
                 break
@@ -598,6 +624,7 @@ class _Search:
             self.backup_upper(bb)
             self.backup_lower(bb)
         self.trials += 1
+        return (self.L.count, len(self.U.nodes)) != before
 
     def run(self, deadline: float, progress=None, t_start: float = 0.0,
             goal: float = 0.5) -> None:
@@ -609,7 +636,11 @@ class _Search:
             if hi - lo <= tgt or time.monotonic() > deadline:
                 return
             p, b = max(self.roots, key=lambda r: r[0] * (self.U(r[1]) - self.L(r[1])))
-            self.trial(b, tgt * 0.5)
+            # a trial that changes nothing would repeat itself: go deeper next time
+            if self.trial(b, tgt * 0.5 * self.scale):
+                self.scale = min(1.0, self.scale * 2.0)
+            else:
+                self.scale = max(1e-3, self.scale * 0.25)
             now = time.monotonic()
             if progress is not None and now - last > 1.0:
                 last = now
@@ -1196,28 +1227,36 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         pass
     # The support-based continuation (bottom nodes): a proper support controller over the
     # supports reachable under Allow (vectorised, bottom.py), else built lazily per support.
-    from .bottom import preload_arrays, support_controller
+    # Two bottom controllers when they apply: the class controller (one node cycle per
+    # observation class, product chain on states: cheap) and the support controller
+    # (nodes per winning support reachable under Allow: better values, bounded time).
+    from .bottom import class_supports, preload_arrays, support_controller
 
     def left():
         return math.inf if deadline is None else max(0.0, deadline - time.monotonic())
 
-    sdead = None if deadline is None else time.monotonic() + 0.25 * left()
     upper = _Upper(m)
     bottom = _Bottom(m, win, upper, fv)
     upper.bottom = bottom
-    t_sup = time.monotonic()
-    sup = _allowed_supports(m, win, sdead)
-    got = None
-    if sup is not None:
+    stats["bottom"] = []
+    for kind in ("class", "support"):
+        t_sup = time.monotonic()
+        sdead = None if deadline is None else t_sup + (
+            0.05 * left() if kind == "class" else min(0.2 * left(), 10.0 + 0.05 * left()))
         try:
-            got = support_controller(m, win, sup, fv, sdead)
+            if kind == "class":
+                sup = class_supports(m, win)
+            else:
+                sup = _allowed_supports(m, win, sdead)
+            got = None if sup is None else support_controller(m, win, sup, fv, sdead)
         except RuntimeError:
             got = None
-    if got is not None:
-        preload_arrays(bottom, *got)
-        stats["bottom"] = {"supports": len(sup), "nodes": got[1].nnode, "pairs": got[1].npair,
-                           "cycling": int(sum(1 for c in got[1].ctrl if len(c) > 1)),
-                           "seconds": round(time.monotonic() - t_sup, 3)}
+        if got is not None:
+            preload_arrays(bottom, *got)
+            stats["bottom"].append({
+                "kind": kind, "supports": len(got[0].sup), "nodes": got[1].nnode,
+                "pairs": got[1].npair, "cycling": int(sum(1 for c in got[1].ctrl if len(c) > 1)),
+                "seconds": round(time.monotonic() - t_sup, 3)})
     lower = _Lower(m, fv)
     search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
 
