@@ -50,18 +50,13 @@ class Kit:
         self.tmask = np.zeros(n, dtype=bool)
         for s in problem.target:
             self.tmask[s] = True
+        dens = {Fraction(q).denominator for row in problem.succ for dist in row.values()
+                for _, q in dist}
+        dens |= {Fraction(c).denominator for row in problem.cost for c in row.values()}
         den = 1
-        for row in problem.succ:
-            for dist in row.values():
-                for _, q in dist:
-                    d = Fraction(q).denominator
-                    if den % d:
-                        den = den * d // math.gcd(den, d)
-        for row in problem.cost:
-            for c in row.values():
-                d = Fraction(c).denominator
-                if den % d:
-                    den = den * d // math.gcd(den, d)
+        for d in dens:
+            if den % d:
+                den = den * d // math.gcd(den, d)
         self.D = den
         self.P, self.Q, self.Qobj, self.cost, self.cint, self.cobj, self.en = \
             [], [], [], [], [], [], []
@@ -79,12 +74,14 @@ class Kit:
                     en[s] = True
                     c = Fraction(problem.cost[s][a])
                     cf[s] = float(c)
-                    cd[s] = int(c * den)
+                    cd[s] = c.numerator * (den // c.denominator)
                     maxc = max(maxc, cd[s])
                     for t, q in dist:
+                        q = Fraction(q)
                         ci.append(t)
-                        pv.append(float(q))
-                        qv.append(int(Fraction(q) * den))
+                        v = q.numerator * (den // q.denominator)
+                        qv.append(v)
+                        pv.append(v / den)
                 ptr.append(len(ci))
             ptr = np.array(ptr, dtype=np.int64)
             ci = np.array(ci, dtype=np.int64)
@@ -562,7 +559,7 @@ def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None):
     nk, nv = nk[order], np.array(nv, dtype=np.int64)[order]
     del nn
 
-    def step(keys):
+    def step(keys, want_q=True):
         nd, st = keys // n, keys % n
         out_src, out_t, out_nd2, out_q, out_qf = [], [], [], [], []
         act = node_act[nd]
@@ -574,7 +571,7 @@ def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None):
             s_idx = sel[own]
             tg = kit.tmask[t]
             s_idx, t, qf, ei = s_idx[~tg], t[~tg], qf[~tg], ei[~tg]
-            qi = kit.Qobj[a][ei]
+            qi = kit.Qobj[a][ei] if want_q else ei
             k = nd[s_idx] * nz + kit.obs[t]
             pos = np.searchsorted(nk, k)
             if len(k) and (pos.max() >= len(nk) or (nk[np.minimum(pos, len(nk) - 1)] != k).any()):
@@ -586,25 +583,35 @@ def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None):
             out_qf.append(qf)
         cat = (lambda xs, dt: np.concatenate(xs) if xs else np.zeros(0, dtype=dt))
         return (cat(out_src, np.int64), cat(out_t, np.int64), cat(out_nd2, np.int64),
-                cat(out_q, object), cat(out_qf, np.float64))
+                cat(out_q, object) if want_q else None, cat(out_qf, np.float64))
 
-    seen = set()
     start = np.unique(np.array([nd * n + s for nd, s in init_pairs if not kit.tmask[s]],
                                dtype=np.int64))
-    seen.update(start.tolist())
+    dense = len(nodes) * n <= _DENSE
+    if dense:  # visited pairs as a flat mask (else a set of keys)
+        mask = np.zeros(len(nodes) * n, dtype=bool)
+        mask[start] = True
+    else:
+        seen = set(start.tolist())
     frontier = start
     while len(frontier):
         if deadline is not None and time.monotonic() > deadline:
             raise Timeout
-        got = step(frontier)
+        got = step(frontier, False)
         if got is None:
             return None
         _, t, nd2, _, _ = got
         cand = np.unique(nd2 * n + t)
-        fresh = np.fromiter((k not in seen for k in cand.tolist()), dtype=bool, count=len(cand))
-        frontier = cand[fresh]
-        seen.update(frontier.tolist())
-    keys = np.array(sorted(seen), dtype=np.int64)
+        if dense:
+            frontier = cand[~mask[cand]]
+            mask[frontier] = True
+        else:
+            fresh = np.fromiter((k not in seen for k in cand.tolist()), dtype=bool,
+                                count=len(cand))
+            frontier = cand[fresh]
+            seen.update(frontier.tolist())
+    keys = np.nonzero(mask)[0].astype(np.int64) if dense else np.array(sorted(seen),
+                                                                       dtype=np.int64)
     got = step(keys)
     if got is None:
         return None

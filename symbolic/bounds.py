@@ -1195,7 +1195,12 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             raise _Stop  # the exact σ_allow chain (needed by Algorithm 1) would be too big
         from .chain import solve_chain
 
-        chain = solve_chain(problem, win)
+        cdl = None if deadline is None else time.monotonic() + 0.1 * max(
+            0.0, deadline - time.monotonic())
+        try:
+            chain = solve_chain(problem, win, deadline=cdl)
+        except TimeoutError:
+            raise _Stop from None
         budget = 10.0 if deadline is None else max(
             0.1, min(10.0, 0.1 * (deadline - time.monotonic())))
         it = algorithm1(problem, win, chain, Fraction(0), mode, time_limit=budget,
