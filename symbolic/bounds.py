@@ -5,24 +5,30 @@ Three stages, the first two in floats (numpy), the last one exact:
 1. **Start.** Corners: the optimal costs of the fully observable MDP on the states of
    winning supports (value iteration from 0, so every iterate is a sub-solution); states
    outside every winning support get one large corner H (their beliefs only occur after
-   non-allowed actions, so H only makes such actions unattractive). Continuation: a
-   deterministic *support-based* policy π (one allowed action per reachable winning
-   support), improved by policy iteration on the pair chain (s, U) from the uniform
-   σ_allow; these are the bottom nodes of the controller (node = support, next = the
-   support update).
+   non-allowed actions, so H only makes such actions unattractive). Continuation: the
+   bottom nodes of the controller, built with array operations (``bottom.py``): the
+   *class controller* (nodes per observation class, product chain on states; used when
+   every non-target state is winning) and the *support controller* (nodes per winning
+   support reachable under Allow, next = the support update; one action per support,
+   ranked by the corner values or by the uniform σ_allow's values, cycling through
+   Allow(U) where no single action keeps the pair chain proper; then greedy improvement
+   rounds). Each stage has its own share of the time limit.
 2. **Point-based search** (HSVI / Goal-HSVI, reversed for costs). The lower bound is the
    sawtooth L_saw over belief points with the corners (exactly
    :meth:`evidence.SubSolution.value`); the upper bound is min_n b·α_n over the nodes of a
    finite-state controller. A point backup at b adds the point (b, min_a Q_L(b, a)) and a
    node (a*, next[z] = the best existing node for b^{a*,z}) with
    α(s) = c(s, a*) + Σ_t δ(s, a*, t)·α_{next[O(t)]}(t). Trials from b0: action by the lower
-   bound (optimistic), observation by the largest weighted gap P(z)·(U − L), until the
-   gap at b0 meets ε or the time runs out.
+   bound (optimistic), observation by the largest weighted gap P(z)·(U − L), down to the
+   belief whose path-weighted gap w·(U − L) (w = probability of the chosen observations)
+   is below the threshold; a trial that changes nothing lowers the threshold for the
+   next one. Until the gap at b0 meets ε or the time runs out.
 3. **Exact certification.** Upper: the controller's product chain on the reachable
    (node, state) pairs; the float values rounded up to dyadic rationals must satisfy
-   x(n, s) ≥ c(s, a_n) + Σ_t δ(s, a_n, t)·x(next_n[O(t)], t) exactly (else a few exact
-   upward sweeps, else the exact linear solve), plus the graph check (every reachable
-   pair reaches T). Lower: corners and point values rounded down, beliefs rounded to a
+   x(n, s) ≥ c(s, a_n) + Σ_t δ(s, a_n, t)·x(next_n[O(t)], t) exactly (vectorised over
+   integers scaled by the common denominator, ``bottom.certify_fsc``; else a few exact
+   upward sweeps, else — small chains only — the exact linear solve), plus the graph
+   check (every reachable pair reaches T). Lower: corners and point values rounded down, beliefs rounded to a
    2^-30 grid (support kept), then v ≤ min_{a ∈ Allow} [c(b, a) + Σ_z P(z|b,a)·L(b^{a,z})]
    checked exactly, with L evaluated on a few float-chosen points only (a subset of the
    points gives a value ≤ L_saw, so passing the subset check implies the full check);
@@ -1251,6 +1257,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         try:
             if kind == "class":
                 sup = class_supports(m, win)
+            elif getattr(win, "state_level", False) and stats["bottom"]:
+                sup = None  # state-level Win: supports are not listed; the class one suffices
             else:
                 sup = _allowed_supports(m, win, sdead)
             got = None if sup is None else support_controller(m, win, sup, fv, sdead)
