@@ -571,7 +571,7 @@ class _Search:
                 best = (q, a, nxt)
         if best is None or not math.isfinite(best[0]):
             return
-        if best[0] < cur - 1e-12 * (1 + abs(cur)):
+        if best[0] < cur - 1e-7 * (1 + abs(cur)):
             alpha, bad = self.U.alpha_of(b.z, best[1], best[2])
             self.U.add_node(b.z, best[1], best[2], alpha, bad)
 
