@@ -40,20 +40,33 @@ class BoundsMixin:
         """
         want = self.updates.get((key, a))
         if want is None:
-            obs = self.problem.obs
-            acc: dict[int, int] = {}
-            for s, k in w.items():
-                for t, pr in self.pint[s][a]:
-                    acc[t] = acc.get(t, 0) + k * pr
-            groups: dict[int, list[int]] = {}
-            for t in sorted(acc):
-                groups.setdefault(obs[t], []).append(t)
+            ws = list(w.values())
             want = {}
-            for ts in groups.values():
-                g = gcd(*(acc[t] for t in ts))
-                want[tuple((t, acc[t] // g) for t in ts)] = (g, sum(acc[t] for t in ts))
+            for ts, rows in self._plan(tuple(w), a):
+                u = [sum(ws[i] * pr for i, pr in row) for row in rows]
+                g = gcd(*u)
+                want[tuple((t, x // g) for t, x in zip(ts, u))] = (g, sum(u))
             self.updates[(key, a)] = want
         return want
+
+    def _plan(self, states: tuple[int, ...], a: int) -> list:
+        """Return [(ts, rows)] per observation z following supp b = states under a: ts the
+        successor states in z (ascending), rows[k] = ((i, P(states[i], a, ts[k])), ...),
+        so u(ts[k]) = Σ_i w(states[i])·P. Cached per (support, action)."""
+        got = self.plans.get((states, a))
+        if got is None:
+            obs = self.problem.obs
+            into: dict[int, list] = {}
+            for i, s in enumerate(states):
+                for t, pr in self.pint[s][a]:
+                    into.setdefault(t, []).append((i, pr))
+            groups: dict[int, tuple[list, list]] = {}
+            for t in sorted(into):
+                ts, rows = groups.setdefault(obs[t], ([], []))
+                ts.append(t)
+                rows.append(into[t])
+            got = self.plans[(states, a)] = list(groups.values())
+        return got
 
     def _obs_ids(self) -> dict[str, int]:
         names = self.problem.obs_names
@@ -80,38 +93,45 @@ class BoundsMixin:
         self.cm = cm = lcm(1, *(v.denominator for v in corners.values()))
         self.cint_c = {s: v.numerator * (cm // v.denominator) for s, v in corners.items()}
         self.points = []
-        self.pbucket: dict[int, list] = {}
-        groups: dict[frozenset, list] = {}
+        self.pdelta: list[tuple[int, int]] = []  # δ̂_i = Σw_i·(v_i − Lc(b_i)) as (p, q)
+        self.pwit: list[dict | None] = []  # {(action, observation): point} or None
+        self.pgroup: dict[frozenset, list] = {}  # support -> [(w_i, δ̂_i)] with δ̂_i > 0
+        self.pbucket: dict[int, list[frozenset]] = {}  # least state -> those supports
+        self.ptable: dict[frozenset, tuple] = {}  # support -> (cols, table, rf), lazily
+        index = self.index
         for i, pt in enumerate(sub["points"]):
             b = {}
             for name, text in pt["belief"].items():
-                pr = _rat(text)
-                if pr <= 0:
+                num, _, den = text.partition("/")  # the schema's rational: p or p/q, q > 0
+                num, den = int(num), int(den or 1)
+                if num <= 0:
                     raise Failed(f"point #{i}: probability {text} of ({name}) is not positive")
-                b[self._state(name, f"point #{i}")] = pr
-            if sum(b.values()) != 1:
-                raise Failed(f"point #{i}: probabilities sum to {sum(b.values())}, not 1")
-            den = lcm(*(pr.denominator for pr in b.values()))
-            w = {s: int(pr * den) for s, pr in b.items()}
+                s = index.get(name)
+                b[self._state(name, f"point #{i}") if s is None else s] = (num, den)
+            den = lcm(*(d for _, d in b.values()))
+            w = {s: k * (den // d) for s, (k, d) in b.items()}
+            if sum(w.values()) != den:
+                raise Failed(f"point #{i}: probabilities sum to "
+                             f"{Fraction(sum(w.values()), den)}, not 1")
             g = gcd(*w.values())
             w = {s: k // g for s, k in sorted(w.items())}
             v = _rat(pt["value"])
-            self.points.append((w, tuple(w.items()), v))
             # δ̂ = Σw·(v − Lc(b_i)): the point lifts the sawtooth only where δ̂ > 0.
             d = sum(w.values()) * v - self._lc(w)
-            if d > 0:  # δ̂ = Σw·(v − Lc(b_i)): the point lifts the sawtooth only where δ̂ > 0
-                groups.setdefault(frozenset(w), []).append((w, d))
-        # Per support P: columns t ∈ P, rows (w_i on P, δ̂_i as p/q) and the float copy of
-        # R_i(t) = δ̂_i / w_i(t) (None if it does not fit: every point evaluated exactly).
-        for sup, rows in groups.items():
-            cols = tuple(sorted(sup))
-            table = [(tuple(wi[t] for t in cols), d.numerator, d.denominator) for wi, d in rows]
-            try:
-                rf = np.array([[float(d / wi[t]) for t in cols] for wi, d in rows]) \
-                    if len(table) > _SMALL else None
-            except OverflowError:
-                rf = None
-            self.pbucket.setdefault(cols[0], []).append((sup, cols, table, rf))
+            self.points.append((w, tuple(w.items()), v))
+            self.pdelta.append((d.numerator, d.denominator))
+            self.pwit.append(None if "witness" not in pt else self._read_witness(i, pt))
+            if d > 0:
+                sup = frozenset(w)
+                if sup not in self.pgroup:
+                    self.pgroup[sup] = []
+                    self.pbucket.setdefault(min(sup), []).append(sup)
+                self.pgroup[sup].append((w, d))
+        for i, wit in enumerate(self.pwit):
+            for j in (wit or {}).values():
+                if j >= len(self.points):
+                    raise Failed(f"point #{i}: witness point #{j}, but only "
+                                 f"{len(self.points)} points exist")
         self.saw: dict[tuple, Fraction] = {}
         self.acts_of: dict[frozenset, tuple] = {}
         self.has_losing: dict[frozenset, bool] = {}
@@ -119,6 +139,65 @@ class BoundsMixin:
         for u, sts in enumerate(self.sup):
             if not self.win[u]:
                 self.lbucket.setdefault(min(sts), []).append(sts)
+
+    def _read_witness(self, i: int, pt: dict) -> dict[tuple[int, int], int]:
+        """Return {(action, observation): j} of point #i (names checked, j range later)."""
+        ids = self._obs_ids()
+        out = {}
+        for an, by in pt["witness"].items():
+            a = self.act_id.get(an)
+            if a is None:
+                raise Failed(f"point #{i}: witness for unknown action [{an}]")
+            for zn, j in by.items():
+                z = ids.get(zn)
+                if z is None:
+                    raise Failed(f"point #{i}: witness for unknown observation {zn!r}")
+                out[(a, z)] = j
+        return out
+
+    def _lift(self, w: dict[int, int], j: int | None) -> tuple[int, int]:
+        """Return (p, q): p/q = max(0, Σw·λ_j(b)·(v_j − Lc(b_j))), point j's sawtooth term.
+
+        L_j(b) = Lc(b) + max(0, λ_j(b)·(v_j − Lc(b_j))) is one term of the max in L_saw
+        (symbolic/evidence.py), so L_j ≤ L_saw; homogeneously the term is
+        min_{t∈supp b_j} (w(t)/w_j(t))·δ̂_j, and 0 when supp b_j ⊄ supp b. j = None: 0.
+        """
+        if j is None:
+            return 0, 1
+        dn, dd = self.pdelta[j]
+        if dn <= 0:
+            return 0, 1
+        num = den = None
+        for t, k in self.points[j][1]:  # min_t w(t)/w_j(t) by cross-multiplying
+            x = w.get(t)
+            if x is None:
+                return 0, 1
+            if num is None or x * den < num * k:
+                num, den = x, k
+        return num * dn, den * dd
+
+    def _passes_wit(self, key: tuple, w: dict[int, int], v: Fraction, wit: dict) -> bool:
+        """Whether D·Σw·v ≤ D·C(w,a)/L + Σ_z g_z·Σw_z·L_j(b^{a,z}) for every a ∈ A(supp b).
+
+        The same sums as :meth:`_backup` with ``wit``, in integers: the corner part over
+        the fixed denominator L·cm, the lifts accumulated as one fraction p/q.
+        """
+        obs, cm, ci, D, L = self.problem.obs, self.cm, self.cint_c, self.D, self.L
+        lhs_n, lhs_d = D * sum(w.values()) * v.numerator, v.denominator
+        for a in self._acts(key, w):
+            c = sum(k * self.cint[s][a] for s, k in w.items())
+            p1 = D * c * cm  # over L·cm
+            n2, d2 = 0, 1
+            for ck, (g, _) in self._update(key, w, a).items():
+                cw = dict(ck)
+                p1 += L * g * sum(k * ci.get(t, 0) for t, k in ck)
+                ln, ld = self._lift(cw, wit.get((a, obs[ck[0][0]])))
+                if ln:
+                    n2, d2 = n2 * ld + g * ln * d2, d2 * ld
+            # lhs_n/lhs_d ≤ p1/(L·cm) + n2/d2
+            if lhs_n * L * cm * d2 > lhs_d * (p1 * d2 + n2 * L * cm):
+                return False
+        return True
 
     def _lc(self, w: dict[int, int]) -> Fraction:
         """Return Σ_s w(s)·corners[s] (Lc, homogeneous; missing corners are 0)."""
@@ -150,9 +229,10 @@ class BoundsMixin:
         bn, bd = 0, 1
         bn, bd = 0, 1  # the best lift so far, bn/bd
         for s in w:
-            for ps, cols, table, rf in self.pbucket.get(s, ()):
+            for ps in self.pbucket.get(s, ()):
                 if not ps <= sup:
                     continue
+                cols, table, rf = self._table(ps)
                 ws = [w[t] for t in cols]
                 cand = range(len(table))
                 if rf is not None:
@@ -172,6 +252,23 @@ class BoundsMixin:
                         bn, bd = num * dn, den * dd
         got = self._lc(w) + Fraction(bn, bd)
         self.saw[key] = got
+        return got
+
+    def _table(self, sup: frozenset) -> tuple:
+        """Return (columns t ∈ P, rows (w_i on P, δ̂_i as p, q), float R_i(t) = δ̂_i/w_i(t))
+        for the points of support P (floats None for few points or when they do not fit:
+        every point evaluated exactly). Built on first use."""
+        got = self.ptable.get(sup)
+        if got is None:
+            rows = self.pgroup[sup]
+            cols = tuple(sorted(sup))
+            table = [(tuple(wi[t] for t in cols), d.numerator, d.denominator) for wi, d in rows]
+            try:
+                rf = np.array([[float(d / wi[t]) for t in cols] for wi, d in rows]) \
+                    if len(table) > _SMALL else None
+            except OverflowError:
+                rf = None
+            got = self.ptable[sup] = (cols, table, rf)
         return got
 
     def _superset_of_losing(self, sup: frozenset) -> bool:
@@ -203,17 +300,28 @@ class BoundsMixin:
             self.acts_of[sup] = got
         return got
 
-    def _backup(self, key: tuple, w: dict[int, int]) -> Fraction | None:
-        """Return D·Σw·min_{a∈A(supp b)} [c(b,a) + Σ_z P(z|b,a)·L_saw(b^{a,z})].
+    def _backup(self, key: tuple, w: dict[int, int], wit: dict | None = None
+                ) -> Fraction | None:
+        """Return D·Σw·min_{a∈A(supp b)} [c(b,a) + Σ_z P(z|b,a)·L(b^{a,z})].
 
-        None when A = ∅. Homogeneous form: D·C(w,a)/L + Σ_z g_z·L̂(child_z).
+        L = L_saw without witnesses; with ``wit`` = {(a, z): j}, L = L_j (``_lift``: point j
+        alone, the corners alone where no entry is given), a lower bound of L_saw, so
+        the value returned is ≤ the one with L_saw. None when A = ∅. Homogeneous form:
+        D·C(w,a)/L + Σ_z g_z·L̂(child_z).
         """
+        obs = self.problem.obs
         best = None
         for a in self._acts(key, w):
             c = sum(k * self.cint[s][a] for s, k in w.items())
-            r = Fraction(self.D * c, self.L) + sum(
-                (g * self._lhat(ck) for ck, (g, _) in self._update(key, w, a).items()),
-                Fraction(0))
+            kids = self._update(key, w, a).items()
+            if wit is None:
+                r = sum((g * self._lhat(ck) for ck, (g, _) in kids), Fraction(0))
+            else:
+                r = Fraction(0)
+                for ck, (g, _) in kids:
+                    cw = dict(ck)
+                    r += g * (self._lc(cw) + Fraction(*self._lift(cw, wit.get((a, obs[ck[0][0]])))))
+            r += Fraction(self.D * c, self.L)
             if best is None or r < best:
                 best = r
         return best
@@ -254,6 +362,10 @@ class BoundsMixin:
         superadditive) and A(supp b) ⊆ A(supp b_j) for supp b_j ⊆ supp b, so L ≤ B_A L at
         every belief with a winning support; L is bounded and 0 on target beliefs, hence
         L ≤ optCost (DESIGN §6).
+
+        A point with a ``witness`` map is checked with L_j(b^{a,z}) (witness j of (a, z);
+        Lc where none is given) in place of L_saw: L_j ≤ L_saw, so passing that (stronger)
+        check implies the one above, with one interpolation per successor (linear time).
         """
         obs = self.problem.obs
         for i, (w, key, v) in enumerate(self.points):
@@ -261,7 +373,9 @@ class BoundsMixin:
                 raise Failed(f"point #{i}: its support meets the target")
             if len({obs[s] for s in w}) != 1:
                 raise Failed(f"point #{i}: its support mixes observations")
-            rhs = self._backup(key, w)
+            if self.pwit[i] is not None and self._passes_wit(key, w, v, self.pwit[i]):
+                continue
+            rhs = self._backup(key, w, self.pwit[i])
             lhs = self.D * sum(w.values()) * v
             if rhs is not None and lhs > rhs:
                 tot = self.D * sum(w.values())

@@ -508,6 +508,7 @@ class _Checker(BoundsMixin, StateWinMixin):
                      for row in p.cost]
         self.dpow = [1]
         self.updates: dict = {}
+        self.plans: dict = {}  # (support, action) -> update plan (bounds._plan)
 
     def _nodes(self, name: str):
         """Read the nodes of DAG ``name``: canonical beliefs with winning supports."""

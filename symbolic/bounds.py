@@ -179,11 +179,12 @@ class _Model:
 
 
 class _Belief:
-    __slots__ = ("z", "u", "x", "idx", "succ")
+    __slots__ = ("z", "u", "x", "idx", "succ", "lo")
 
     def __init__(self, z, u, x, idx):
         self.z, self.u, self.x, self.idx = z, u, x, idx
         self.succ = {}
+        self.lo = None  # _Lower's cache
 
 
 def _bkey(b: _Belief):
@@ -240,7 +241,13 @@ class _Rows:
 
 
 class _Lower:
-    """Sawtooth lower bound: corners plus points per observation class (floats)."""
+    """Sawtooth lower bound: corners plus points per observation class (floats).
+
+    Rows (per class) are append-only: a point's value raised later gets a new row with the
+    larger lift (the stale row only gives a smaller term of the max). So L only grows, and
+    each belief caches (rows seen, best lift, corner value): a query evaluates the rows
+    added since its last query only (the ``lo`` slot of :class:`_Belief`).
+    """
 
     def __init__(self, m: _Model, corner: np.ndarray):
         self.m = m
@@ -248,7 +255,7 @@ class _Lower:
         self.cz = {z: corner[st] for z, st in m.cls.items()}
         self.inv = {z: _Rows(len(st)) for z, st in m.cls.items()}
         self.pad = {z: _Rows(len(st)) for z, st in m.cls.items()}
-        self.delta: dict[int, list] = {z: [] for z in m.cls}
+        self.delta: dict[int, list] = {z: [] for z in m.cls}  # per row
         self.beliefs: dict[int, list] = {z: [] for z in m.cls}  # (u, x) of every point
         self.value: dict[int, list] = {z: [] for z in m.cls}
         self.index: dict = {}
@@ -258,13 +265,31 @@ class _Lower:
         return float(self.cz[b.z] @ b.x)
 
     def __call__(self, b: _Belief) -> float:
-        base = float(self.cz[b.z] @ b.x)
-        n = self.inv[b.z].n
-        if not n:
-            return base
-        lam = (b.x[None, :] * self.inv[b.z].view + self.pad[b.z].view).min(axis=1)
-        best = float((lam * np.asarray(self.delta[b.z])).max())
-        return base + max(best, 0.0)
+        z = b.z
+        got = b.lo
+        if got is None or got[3] is not self:
+            got = b.lo = [0, 0.0, float(self.cz[z] @ b.x), self]
+        n = self.inv[z].n
+        k = got[0]
+        if k < n:
+            if n - k == 1:
+                lam = (b.x * self.inv[z].a[k] + self.pad[z].a[k]).min()
+                best = lam * self.delta[z][k]
+            else:
+                lam = (b.x[None, :] * self.inv[z].a[k:n] + self.pad[z].a[k:n]).min(axis=1)
+                best = float((lam * np.asarray(self.delta[z][k:n])).max())
+            if best > got[1]:
+                got[1] = float(best)
+            got[0] = n
+        return got[2] + got[1]
+
+    rows = 0  # rows added so far (any class): the version of L
+
+    def _row(self, z, inv, pad, d) -> None:
+        self.rows += 1
+        self.inv[z].add(inv)
+        self.pad[z].add(pad)
+        self.delta[z].append(d)
 
     def add(self, b: _Belief, v: float) -> None:
         z = b.z
@@ -274,15 +299,15 @@ class _Lower:
         if row is not None:
             if v > self.value[z][row]:
                 self.value[z][row] = v
-                self.delta[z][row] = v - float(self.cz[z] @ self.beliefs[z][row][1])
+                px = self.beliefs[z][row][1]
+                pos = px > 0
+                self._row(z, np.where(pos, 1.0 / np.where(pos, px, 1.0), 0.0),
+                          np.where(pos, 0.0, np.inf), v - float(self.cz[z] @ px))
             return
         self.index[key] = len(self.value[z])
         pos = x > 0
-        inv = np.where(pos, 1.0 / np.where(pos, x, 1.0), 0.0)
-        pad = np.where(pos, 0.0, np.inf)
-        self.inv[z].add(inv)
-        self.pad[z].add(pad)
-        self.delta[z].append(v - float(self.cz[z] @ x))
+        self._row(z, np.where(pos, 1.0 / np.where(pos, x, 1.0), 0.0), np.where(pos, 0.0, np.inf),
+                  v - float(self.cz[z] @ x))
         self.beliefs[z].append((b.u, x.copy()))
         self.value[z].append(v)
         self.count += 1
@@ -1017,12 +1042,21 @@ class _Search:
         return self.eps * lo if self.mode == "mult" else self.eps
 
     def q_lower(self, b: _Belief):
+        """Return (min_a Q_L(b, a), argmin) over Allow(supp b); cached until L changes."""
+        L = self.L
+        got = b.lo
+        if got is not None and got[3] is L and len(got) > 4 and got[4] == L.rows:
+            return got[5]
         best = None
         for a in self.win.allow[b.u]:
             c, kids = _succ(self.m, b, a)
-            q = c + sum(p * self.L(k) for p, k in kids)
+            q = c
+            for p, k in kids:
+                q += p * L(k)
             if best is None or q < best[0]:
                 best = (q, a)
+        L(b)  # make sure b.lo is L's cache entry
+        b.lo[4:] = [L.rows, best]
         return best
 
     def backup_lower(self, b: _Belief) -> None:
@@ -1276,142 +1310,19 @@ def _pos(problem, s):
     return _class(problem, problem.obs[s]).index(s)
 
 
-def _lam(key, point) -> Fraction:
-    """λ = min_{s ∈ supp b_j} b(s)/b_j(s) for the canonical key b and point (dict, W-free)."""
-    st = dict(zip(key[0::2], key[1::2]))
-    tot = sum(key[1::2])
-    best = None
-    for s, p in point.items():
-        w = st.get(s)
-        if w is None:
-            return Fraction(0)
-        r = Fraction(w, tot) / p
-        if best is None or r < best:
-            best = r
-    return best if best is not None else Fraction(0)
-
-
 def certify_lower(problem, win, m: _Model, corners: dict[int, Fraction], lower: _Lower,
-                  deadline: float | None = None, max_points: int = 6000, top: int = 2):
-    """Return an exact :class:`SubSolution` (points failing the check are dropped), or None.
+                  deadline: float | None = None):
+    """Return an exact :class:`SubSolution` with witnesses (failing points dropped), or None.
 
-    Each check evaluates the sawtooth at the successor beliefs on a few candidate points
-    only (chosen in floats among the live points with the successor's support; a subset of
-    the points gives a value ≤ L_saw, so passing implies the check with the full
-    sawtooth). Dropping a point lowers L_saw, so the points whose checks used it are
-    checked again, until a fixpoint. None when the deadline passes first.
+    Integer check with one witness point per successor (``lowercert.py``, whose docstring
+    gives the argument): each successor is valued by one sawtooth term of a float-chosen
+    point, which is ≤ L_saw, so passing implies the check with the full sawtooth. Dropping
+    a point lowers those terms, so the points that used it are checked again, until a
+    fixpoint. None when the deadline passes first.
     """
-    from .beliefs import IntModel, canonical
+    from .lowercert import certify_lower as run
 
-    im = IntModel(problem)
-    D, Lsc = im.D, im.L
-    cz = {z: np.array([float(corners.get(int(s), 0)) for s in st]) for z, st in m.cls.items()}
-    pts = []
-    for z in m.cls:
-        for (u, x), v in zip(lower.beliefs[z], lower.value[z]):
-            pts.append((z, u, x, v))
-    if len(pts) > max_points:
-        pts.sort(key=lambda r: -(r[3] - float(cz[r[0]] @ r[2])))
-        pts = pts[:max_points]
-    P = []  # [z, u, key, belief, value, Lc, local float vector over sorted(u)]
-    for z, u, x, v in pts:
-        idx = m.local(z, u)
-        st = m.cls[z][idx]
-        sc = 1 << SCALE_BITS
-        ws = [max(1, int(round(float(x[i]) * sc))) for i in idx]
-        key = canonical(zip((int(s) for s in st), ws))
-        tot = sum(key[1::2])
-        bel = {s: Fraction(w, tot) for s, w in zip(key[0::2], key[1::2])}
-        lc = sum((p * corners.get(s, 0) for s, p in bel.items()), Fraction(0))
-        val = _dyadic_down(v, 1e-7)
-        if val <= lc:
-            continue
-        P.append([z, u, key, bel, val, lc, np.array([w / tot for w in key[1::2]])])
-    bysup: dict = {}
-    for i, p in enumerate(P):
-        bysup.setdefault(p[1], []).append(i)
-    mats = {}
-    for u, ids in bysup.items():
-        B = np.array([P[i][6] for i in ids])
-        dl = np.array([float(P[i][4] - P[i][5]) for i in ids])
-        mats[u] = (np.array(ids), 1.0 / B, dl)
-
-    subs_of: dict = {}
-    sorted_states = {v: sorted(v) for v in mats}
-
-    def cands(u, key, tot):
-        groups = subs_of.get(u)
-        if groups is None:
-            groups = subs_of[u] = [v for v in mats if v <= u]
-        if not groups:
-            return []
-        bmap = dict(zip(key[0::2], key[1::2]))
-        allid, allsc = [], []
-        for v in groups:
-            ids, inv, dl = mats[v]
-            xv = np.array([bmap[t] for t in sorted_states[v]], dtype=float) / tot
-            lam = (xv[None, :] * inv).min(axis=1)
-            allid.append(ids)
-            allsc.append(np.where(alive[ids], lam * dl, -1.0))
-        ids = np.concatenate(allid)
-        sc = np.concatenate(allsc)
-        part = np.argpartition(-sc, top)[:top] if len(sc) > top else np.arange(len(sc))
-        return [int(ids[k]) for k in part if sc[k] > 0]
-
-    def lsaw_key(key, me):
-        tot = sum(key[1::2])
-        lc = Fraction(sum(w * corners.get(s, 0) for s, w in zip(key[0::2], key[1::2])), tot)
-        u = frozenset(key[0::2])
-        best = lc
-        for j in cands(u, key, tot):
-            me.add(j)
-            lam = _lam(key, P[j][3])
-            if lam:
-                cand = lc + lam * (P[j][4] - P[j][5])
-                if cand > best:
-                    best = cand
-        return best
-
-    deps: dict[int, set] = {}
-
-    def check(i) -> bool:
-        z, u, key, bel, val, lc, xf = P[i]
-        tot = sum(key[1::2])
-        states = key[0::2]
-        used: set = set()
-        deps[i] = used
-        for a in win.allow[u]:
-            c, live, _ = im.compiled(states, a)(key)
-            rhs = Fraction(c, Lsc * tot)
-            for g, ck in live:
-                rhs += Fraction(g * sum(ck[1::2]), D * tot) * lsaw_key(ck, used)
-                if rhs >= val:
-                    break
-            if rhs < val:
-                return False
-        return True
-
-    alive = np.ones(len(P), dtype=bool)
-    dirty = list(range(len(P)))
-    rounds = 0
-    while dirty:
-        rounds += 1
-        dropped = set()
-        for i in dirty:
-            if not alive[i]:
-                continue
-            if deadline is not None and time.monotonic() > deadline:
-                return None
-            if not check(i):
-                alive[i] = False
-                dropped.add(i)
-        if not dropped:
-            break
-        dirty = [i for i in range(len(P)) if alive[i] and deps.get(i, set()) & dropped]
-    points = [(P[i][3], P[i][4]) for i in range(len(P)) if alive[i]]
-    sub = SubSolution(corners=dict(corners), points=points)
-    sub.stats = {"candidates": len(P), "kept": len(points), "rounds": rounds}
-    return sub
+    return run(problem, win, m, corners, lower, deadline)
 
 
 # ---------------------------------------------------------------------------------------

@@ -257,11 +257,24 @@ def _root_value(problem, dag: dict) -> Fraction:
 def subsolution_block(problem, sub) -> dict:
     """Return the ``subsolution`` block of an ``evidence.SubSolution`` (states by name)."""
     name = problem.state_name
-    # A point with v ≤ Lc(b) never lifts the sawtooth: dropping it changes nothing else.
-    points = [(b, v) for b, v in sub.points if v > sub.corner_value(b)]
+    # A point with v ≤ Lc(b) never lifts the sawtooth: dropping it changes nothing else
+    # (a witness naming it values its successor by Lc, which that point's term cannot beat).
+    keep = [i for i, (b, v) in enumerate(sub.points) if v > sub.corner_value(b)]
+    new = {i: k for k, i in enumerate(keep)}
+    wit = getattr(sub, "witness", None)
+    out = []
+    for i in keep:
+        b, v = sub.points[i]
+        pt = {"belief": {name(s): q(pr) for s, pr in sorted(b.items()) if pr}, "value": q(v)}
+        if wit is not None:
+            w: dict[str, dict[str, int]] = {}
+            for (a, z), j in sorted(wit[i].items()):
+                if j in new:
+                    w.setdefault(problem.actions[a], {})[problem.obs_names[z]] = new[j]
+            pt["witness"] = w
+        out.append(pt)
     return {"corners": {name(s): q(v) for s, v in sorted(sub.corners.items())},
-            "points": [{"belief": {name(s): q(pr) for s, pr in sorted(b.items()) if pr},
-                        "value": q(v)} for b, v in points]}
+            "points": out}
 
 
 def fsc_block(problem, fsc, starts=()) -> dict:

@@ -70,10 +70,20 @@ class FSC:
 
 @dataclass
 class SubSolution:
-    """Corner values and belief points whose sawtooth interpolation is a sub-solution."""
+    """Corner values and belief points whose sawtooth interpolation is a sub-solution.
+
+    ``witness[i][(a, z)] = j`` names the one point whose sawtooth term values the
+    successor b_i^{a,z} in the check at point i: L_j(b') = Lc(b') + max(0, λ_j(b')·(v_j −
+    Lc(b_j))) ≤ L_saw(b'). A missing entry values that successor by Lc(b') ≤ L_saw(b').
+    Both are lower bounds of L_saw, so a point that passes with them passes the check of
+    the module docstring; the checker then needs one interpolation per successor.
+    """
 
     corners: dict[int, Fraction]  # state -> corner value (missing: 0)
     points: list[tuple[dict[int, Fraction], Fraction]]  # (belief, value)
+    # Optional, aligned with points: {(action, refined observation): point index j} (see
+    # the class docstring); None: every successor is valued by the full sawtooth.
+    witness: list[dict[tuple[int, int], int]] | None = None
 
     def corner_value(self, belief: dict[int, Fraction]) -> Fraction:
         return sum((p * self.corners.get(s, Fraction(0)) for s, p in belief.items()), Fraction(0))

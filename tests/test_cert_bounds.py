@@ -523,7 +523,7 @@ def test_sawtooth_of_the_checker_is_the_exact_one(data):
     for ob in ("model_build", "states", "initial", "reachable", "allow", "winning", "losing"):
         getattr(ck, "ob_" + ob)()
     ck._read_subsolution()
-    assert any(len(t) > 8 for groups in ck.pbucket.values() for _, _, t, _ in groups)
+    assert any(len(rows) > 8 for rows in ck.pgroup.values())  # the float preselection runs
     for _ in range(5):
         b = belief(data.draw(st.lists(st.sampled_from(cls), min_size=1, max_size=4, unique=True)))
         den = lcm(*(p.denominator for p in b.values()))

@@ -1,0 +1,283 @@
+"""Exact certification of the point-based lower bound in integers, with witnesses (DESIGN §6).
+
+``bounds.certify_lower`` delegates here. Input: the corners (exact, already repaired by
+``bounds.exact_corners``) and the float points of the search (``bounds._Lower``). Output:
+an exact :class:`evidence.SubSolution` whose points all pass
+
+    v ≤ min_{a ∈ Allow(supp b)} [ c(b, a) + Σ_z P(z | b, a) · L_j(b^{a,z}) ]          (*)
+
+where L_j(b') = Lc(b') + max(0, λ_j(b')·(v_j − Lc(b_j))) is the sawtooth term of one
+*witness* point j per successor (λ_j(b') = min_{s ∈ supp b_j} b'(s)/b_j(s)). Since
+L_j ≤ L_saw (one term of the max), (*) implies the sub-solution condition of
+``evidence.SubSolution`` with the full sawtooth, hence L ≤ optCost (DESIGN §6). The
+witness j of every (point, action, observation) is recorded in ``SubSolution.witness``;
+the checker (``checker/bounds.py``) then evaluates one interpolation per successor.
+
+Arithmetic. Beliefs are canonical integer vectors w (``beliefs.py``, b = w/Σw); corner
+and point values are integers over one common denominator Q (values are on the 2^-30
+grid, corners too or integers), so with δ̂_j = Σw_j·v_j − Σ_s w_j(s)·corner(s) (times Q),
+the homogeneous sawtooth term of a successor w' is
+
+    Σw'·L_j(w'/Σw') · Q = Σ_s w'(s)·Q·corner(s) + max(0, (n/d)·δ̂_j),   n/d = min_s w'(s)/w_j(s)
+
+(the minimum found by integer cross-multiplication). Checking (*) at a point w, scaled
+by D·L·Q·Σw (probabilities P/D, costs C/L, ``beliefs.IntModel``), reads
+
+    L·D·Σw·V  ≤  Q·D·C(w, a) + Σ_z L·g_z·(Σ_s w'_z(s)·Qcorner(s)) + ⌊L·g_z·n_z·δ̂_z / d_z⌋,
+
+with u|z = g_z·w'_z the unnormalised successor. Rounding each last term down only
+lowers the right-hand side, so passing the integer check implies (*) exactly. No
+Fraction appears in the loop; floats only *choose* the witness (the float λ·(v − Lc)
+over the live points of the successor's observation class, top few evaluated exactly).
+
+Dropping a failing point can only lower the witness terms of points that used it, so
+those are checked again until a fixpoint (the surviving points pass with surviving
+witnesses only).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from fractions import Fraction
+from math import gcd, lcm
+
+import numpy as np
+
+from .evidence import SubSolution
+
+SCALE_BITS = 30
+
+
+def _weights(xs) -> list[int]:
+    """Integer weights proportional to the positive floats ``xs``, each to 31 bits.
+
+    Relative (not absolute) rounding: x = m·2^e (frexp) becomes ⌊m·2^31⌋·2^(e − e_min),
+    so tiny belief entries keep their ratios to the other points' entries, on which the
+    sawtooth's λ = min_s b'(s)/b_j(s) depends (an absolute 2^-30 grid turns an entry of
+    1e-20 into 2^-30 and λ into nearly 0 at every belief with such small entries).
+    """
+    fr = [math.frexp(float(x)) for x in xs]
+    emin = min(e for _, e in fr)
+    return [int(mm * (1 << 31)) << (e - emin) for mm, e in fr]
+
+
+def _floats(ws) -> np.ndarray:
+    """Float copy of integer weights, scaled to stay finite (tiny ones may become 0)."""
+    top = max(ws).bit_length()
+    if top > 1000:
+        sh = top - 1000
+        ws = [w >> sh for w in ws]
+    return np.array(ws, dtype=float)
+
+
+def _intmodel(m):
+    im = getattr(m, "_intmodel", None)
+    if im is None:
+        from .beliefs import IntModel
+
+        im = m._intmodel = IntModel(m.problem)
+    return im
+
+
+class _ClassPoints:
+    """Float selection data of the points of one observation class (rows = points)."""
+
+    __slots__ = ("ids", "inv", "pad", "dl", "live")
+
+    def __init__(self, ids, xs, dl, d):
+        n = len(ids)
+        self.ids = np.array(ids, dtype=np.int64)
+        x = np.zeros((n, d))
+        for r, (pos, vals) in enumerate(xs):
+            x[r, pos] = vals
+        posm = x > 0
+        self.inv = np.where(posm, 1.0 / np.where(posm, x, 1.0), 0.0)
+        self.pad = np.where(posm, 0.0, np.inf)
+        self.dl = np.array(dl)
+        self.live = self.dl.copy()
+
+
+def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
+                  deadline: float | None = None, max_points: int | None = None,
+                  ties: int = 4):
+    """Return an exact :class:`SubSolution` with witnesses (failing points dropped), or None.
+
+    None when the deadline passes first. See the module docstring for the check. Every
+    point is a candidate unless ``max_points`` is given (then the largest lifts v − Lc;
+    a cap drops points whose parents rely on them, so it costs far more than it saves).
+    Per successor, the points whose float term is within 10^-9 of the float best (at
+    most ``ties``) are evaluated exactly and the exact best becomes the witness.
+    """
+    im = _intmodel(m)
+    D, Lsc = im.D, im.L
+    obs = problem.obs
+    target = problem.target
+    sc = 1 << SCALE_BITS
+    Q = lcm(sc, *(Fraction(v).denominator for v in corners.values()))
+    qc = [0] * problem.n_states
+    for s, v in corners.items():
+        v = Fraction(v)
+        qc[s] = v.numerator * (Q // v.denominator)
+    cz = {z: np.array([qc[int(s)] / Q for s in st]) for z, st in m.cls.items()}
+    pts = []
+    for z in m.cls:
+        for (u, x), v in zip(lower.beliefs[z], lower.value[z]):
+            pts.append((z, u, x, v))
+    if max_points is not None and len(pts) > max_points:
+        pts.sort(key=lambda r: -(r[3] - float(cz[r[0]] @ r[2])))
+        pts = pts[:max_points]
+    # P[i] = (z, u, key, W, Vq, delta, {s: w}) ; delta = W·Vq − Σ w·qc  (> 0)
+    P = []
+    seen = set()
+    qs = Q >> SCALE_BITS
+    for z, u, x, v in pts:
+        idx = m.local(z, u)
+        st = m.cls[z][idx]
+        ws = _weights(x[idx])
+        g = 0
+        for w in ws:
+            g = gcd(g, w)
+        if g > 1:
+            ws = [w // g for w in ws]
+        sts = [int(s) for s in st]
+        key = tuple(y for pair in zip(sts, ws) for y in pair)
+        if key in seen:
+            continue
+        W = sum(ws)
+        y = v * (1 - 1e-7)
+        vq = (math.floor(y * sc) if y > 0 else 0) * qs
+        delta = W * vq - sum(w * qc[s] for s, w in zip(sts, ws))
+        if delta <= 0:
+            continue
+        seen.add(key)
+        P.append((z, u, key, W, vq, delta, dict(zip(sts, ws))))
+    n = len(P)
+    alive = [True] * n
+    # float selection data per observation class
+    bycls: dict[int, tuple[list, list, list]] = {}
+    pos = m.pos
+    for i, (z, u, key, W, vq, delta, wd) in enumerate(P):
+        r = bycls.setdefault(z, ([], [], []))
+        r[0].append(i)
+        sts = key[0::2]
+        f = _floats(key[1::2])
+        r[1].append((pos[list(sts)], f / f.sum()))
+        r[2].append(delta / (W * Q))
+    cls = {z: _ClassPoints(ids, xs, dl, len(m.cls[z])) for z, (ids, xs, dl) in bycls.items()}
+    row_of = {}
+    for z, cp in cls.items():
+        for r, i in enumerate(cp.ids):
+            row_of[int(i)] = (cp, r)
+    pos_cache: dict = {}
+    best_cache: dict = {}  # successor key -> (j, lift numerator, lift denominator)
+
+    def best(ck):
+        """Return (j, num, den) with num/den = λ_j(ck)·δ̂_j (homogeneous) maximal, or j = -1."""
+        got = best_cache.get(ck)
+        if got is not None and (got[0] < 0 or alive[got[0]]):
+            return got
+        sts = ck[0::2]
+        cp = cls.get(obs[sts[0]])
+        if cp is None:
+            got = best_cache[ck] = (-1, 0, 1)
+            return got
+        pz = pos_cache.get(sts)
+        if pz is None:
+            pz = pos_cache[sts] = pos[list(sts)]
+        ws = ck[1::2]
+        xv = np.zeros(cp.inv.shape[1])
+        xv[pz] = _floats(ws)
+        lam = (xv * cp.inv + cp.pad).min(axis=1) * cp.live
+        r0 = int(lam.argmax())
+        top = lam[r0]
+        bj, bn, bd = -1, 0, 1
+        if not top > 0:
+            got = best_cache[ck] = (bj, bn, bd)
+            return got
+        part = np.flatnonzero(lam >= top * (1 - 1e-9))[:ties] if len(lam) > 1 else (r0,)
+        cd = dict(zip(sts, ws))
+        for r in part:
+            j = int(cp.ids[r])
+            wj = P[j][6]
+            num = den = None
+            for s, k in wj.items():
+                x = cd.get(s)
+                if x is None:
+                    num = None
+                    break
+                if num is None or x * den < num * k:
+                    num, den = x, k
+            if num is None:
+                continue
+            ln = num * P[j][5]
+            if ln * bd > bn * den:
+                bj, bn, bd = j, ln, den
+        got = best_cache[ck] = (bj, bn, bd)
+        return got
+
+    users: dict[int, set] = {}
+    wit: list = [None] * n
+    allow = win.allow
+
+    def check(i) -> bool:
+        z, u, key, W, vq, delta, wd = P[i]
+        lhs = Lsc * D * W * vq
+        sts = key[0::2]
+        mine = {}
+        for a in allow[u]:
+            c, live, _ = im.compiled(sts, a)(key)
+            rhs = Q * D * c
+            if rhs >= lhs:
+                continue
+            ok = False
+            for g, ck in live:
+                lc = 0
+                for s, w in zip(ck[0::2], ck[1::2]):
+                    lc += w * qc[s]
+                rhs += Lsc * g * lc
+                j, bn, bd = best(ck)
+                if j >= 0:
+                    rhs += (Lsc * g * bn) // bd
+                    mine[(a, obs[ck[0]])] = j
+                if rhs >= lhs:
+                    ok = True
+                    break
+            if not ok:
+                return False
+        wit[i] = mine
+        for j in set(mine.values()):
+            users.setdefault(j, set()).add(i)
+        return True
+
+    dirty = list(range(n))
+    rounds = 0
+    while dirty:
+        rounds += 1
+        dropped = []
+        for i in dirty:
+            if not alive[i]:
+                continue
+            if deadline is not None and time.monotonic() > deadline:
+                return None
+            if not check(i):
+                alive[i] = False
+                cp, r = row_of[i]
+                cp.live[r] = -1.0
+                dropped.append(i)
+        if not dropped:
+            break
+        todo = set()
+        for j in dropped:
+            todo |= users.pop(j, set())
+        dirty = sorted(i for i in todo if alive[i])
+    keep = [i for i in range(n) if alive[i]]
+    new = {i: k for k, i in enumerate(keep)}
+    points, witness = [], []
+    for i in keep:
+        z, u, key, W, vq, delta, wd = P[i]
+        points.append(({s: Fraction(w, W) for s, w in wd.items()}, Fraction(vq, Q)))
+        witness.append({k: new[j] for k, j in wit[i].items() if alive[j]})
+    sub = SubSolution(corners=dict(corners), points=points, witness=witness)
+    sub.stats = {"candidates": n, "kept": len(points), "rounds": rounds}
+    return sub
