@@ -22,11 +22,13 @@ Three stages, the first two in floats (numpy), the last one exact:
    (node, state) pairs; the float values rounded up to dyadic rationals must satisfy
    x(n, s) ≥ c(s, a_n) + Σ_t δ(s, a_n, t)·x(next_n[O(t)], t) exactly (else a few exact
    upward sweeps, else the exact linear solve), plus the graph check (every reachable
-   pair reaches T). Lower: corners and point values rounded down, beliefs rounded to a
-   2^-30 grid (support kept), then v ≤ min_{a ∈ Allow} [c(b, a) + Σ_z P(z|b,a)·L(b^{a,z})]
-   checked exactly, with L evaluated on a few float-chosen points only (a subset of the
-   points gives a value ≤ L_saw, so passing the subset check implies the full check);
-   failing points are dropped until a fixpoint (dropping lowers L_saw).
+   pair reaches T). Lower (``lowercert.py``): corners and point values rounded down to
+   the 2^-30 grid, beliefs to integer weights with 31 significant bits per entry
+   (support kept), then v ≤ min_{a ∈ Allow} [c(b, a) + Σ_z P(z|b,a)·L_j(b^{a,z})]
+   checked in integers, where L_j is the corners plus the sawtooth term of one
+   float-chosen *witness* point j (L_j ≤ L_saw, so passing implies the full check);
+   failing points are dropped until a fixpoint (dropping lowers those terms). The
+   witnesses go into the certificate, so the checker does one interpolation per successor.
 
 When the reachable belief MDP under Allow is finite (cheese maze, F(n)), the paper's exact
 closure (``iteration.solve_closed``) gives the optimal values; they become the candidate
@@ -1588,7 +1590,9 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                 if hi < best_upper:
                     best_upper, best_fsc = hi, fsc
         t1 = time.monotonic()
-        sub = certify_lower(problem, win, m, corners, lower, cdead)
+        # the lower check gets its own 30 s even when the upper one used up cdead
+        sub = certify_lower(problem, win, m, corners, lower,
+                            None if cdead is None else max(cdead, time.monotonic() + 30))
         t2 = time.monotonic()
         stats.setdefault("certify", []).append((round(t1 - t0, 3), round(t2 - t1, 3),
                                                 lower.count, len(upper.nodes)))

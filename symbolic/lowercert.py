@@ -63,12 +63,13 @@ def _weights(xs) -> list[int]:
 
 
 def _floats(ws) -> np.ndarray:
-    """Float copy of integer weights, scaled to stay finite (tiny ones may become 0)."""
+    """Float copy of integer weights divided by the largest (tiny ones may become 0)."""
     top = max(ws).bit_length()
     if top > 1000:
         sh = top - 1000
         ws = [w >> sh for w in ws]
-    return np.array(ws, dtype=float)
+    f = np.array(ws, dtype=float)
+    return f / f.max()
 
 
 def _intmodel(m):
@@ -92,7 +93,7 @@ class _ClassPoints:
         for r, (pos, vals) in enumerate(xs):
             x[r, pos] = vals
         posm = x > 0
-        self.inv = np.where(posm, 1.0 / np.where(posm, x, 1.0), 0.0)
+        self.inv = np.where(posm, 1.0 / np.where(posm, np.maximum(x, 1e-300), 1.0), 0.0)
         self.pad = np.where(posm, 0.0, np.inf)
         self.dl = np.array(dl)
         self.live = self.dl.copy()

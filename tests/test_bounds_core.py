@@ -13,6 +13,7 @@ from fractions import Fraction as F
 from pathlib import Path
 
 from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as hst
 
 from surecost import api
 from surecost.grammar.loader import load_model
@@ -116,6 +117,35 @@ def check_subsolution(problem, win, sub) -> F:
     return sum((pz * saw(sub, dict(b)) for pz, b in problem.initial_beliefs), F(0))
 
 
+def check_witnesses(problem, win, sub) -> int:
+    """Verify v ≤ c + Σ P·L_j(b^{a,z}) at every point with the recorded witness j of (a, z)
+    (L_j = Lc plus point j's sawtooth term, Lc alone without an entry; evidence.py).
+    Return the number of successors valued by a witness point."""
+    if not sub.points:
+        return 0
+    assert sub.witness is not None and len(sub.witness) == len(sub.points)
+
+    def lc(bel):
+        return sum((p * sub.corners.get(s, F(0)) for s, p in bel.items()), F(0))
+
+    used = 0
+    for (bi, vi), wit in zip(sub.points, sub.witness):
+        for a in win.allow[frozenset(bi)]:
+            c, kids = successors(problem, bi, a)
+            rhs = c
+            for pz, k in kids:
+                val = lc(k)
+                j = wit.get((a, problem.obs[min(k)]))
+                if j is not None:
+                    bj, vj = sub.points[j]
+                    lam = min(k.get(s, F(0)) / p for s, p in bj.items())
+                    val += max(F(0), lam * (vj - lc(bj)))
+                    used += 1
+                rhs += pz * val
+            assert vi <= rhs, (bi, vi, a)
+    return used
+
+
 def _win(problem):
     return sound_win(problem, solve_win(problem))
 
@@ -140,6 +170,7 @@ def test_grid_search_evidence_checks():
     # T_6 of the paper is a lower bound too; ours must not be below the MDP corner bound
     assert F(37, 10) < r.lower <= r.upper < F(44, 10)
     assert check_subsolution(p, win, r.subsolution) == r.lower
+    check_witnesses(p, win, r.subsolution)
     assert r.certified == (r.upper - r.lower <= r.lower / 5)
 
 
@@ -181,6 +212,8 @@ def test_random_pomdps_bounds_and_paper_intersect(problem):
     if r.fsc is not None:
         assert check_fsc(problem, r.fsc) == r.upper
     assert check_subsolution(problem, win, r.subsolution) == r.lower
+    if r.subsolution.witness is not None:
+        check_witnesses(problem, win, r.subsolution)
     full = api.solve(problem, epsilon=F(1, 1000), method="bounds", time_limit=5)
     assert max(full.lower, paper.lower) <= min(full.upper, paper.upper)
 
@@ -199,3 +232,70 @@ def test_time_limit_keeps_sound_bounds_and_cli_exit_3(tmp_path):
                  "--method", "bounds", "--epsilon", "0.000001", "--time-limit", "2",
                  "--quiet"])
     assert code == 3
+
+
+# -- the integer lower certification (symbolic/lowercert.py) -----------------------------
+
+@settings(max_examples=60, deadline=None)
+@given(hst.lists(hst.floats(1e-300, 1.0), min_size=1, max_size=6))
+def test_belief_weights_keep_relative_precision(xs):
+    """Rounding is relative per entry, so tiny entries keep their ratios (λ depends on them)."""
+    from surecost.symbolic.lowercert import _weights
+
+    ws = _weights(xs)
+    assert all(w > 0 for w in ws)
+    for i in range(len(xs)):
+        for j in range(len(xs)):
+            r = F(ws[i], ws[j]) / (F(xs[i]) / F(xs[j]))
+            assert abs(r - 1) < F(1, 2 ** 29), (xs, i, j)
+
+
+def _searched(problem, trials=30, depth=10):
+    """A float search state (fixed number of short trials) and the exact corners."""
+    import numpy as np
+
+    from surecost.symbolic import bounds as B
+
+    win = _win(problem)
+    m = B._Model(problem, win)
+    fv = B._float_corners(problem, B._winning_states(win, problem.target))
+    corners, _ = B.exact_corners(problem, win, fv)
+    fv = np.array([float(corners.get(s, 0)) for s in range(problem.n_states)])
+    upper = B._Upper(m)
+    upper.bottom = B._Bottom(m, win, upper, fv)
+    sup, pol, xs = B._support_policy(m, win, None)
+    upper.bottom.preload(sup, pol, xs)
+    lower = B._Lower(m, fv)
+    search = B._Search(problem, win, m, lower, upper, 1e-6, "mult", max_depth=depth)
+    for _ in range(trials):
+        search.trial(search.roots[0][1], 1e-7)
+    return win, m, corners, lower, search
+
+
+def test_certified_lower_follows_the_float_lower():
+    from surecost.symbolic.bounds import certify_lower
+
+    p = grid()
+    win, m, corners, lower, search = _searched(p)
+    sub = certify_lower(p, win, m, corners, lower)
+    assert sub.stats["kept"] == sub.stats["candidates"] > 20
+    lo = sum((pz * sub.value(dict(b)) for pz, b in p.initial_beliefs), F(0))
+    fl, _ = search.bounds()
+    assert fl * (1 - 1e-6) <= lo <= fl  # rounded down by ~1e-7 only
+    assert check_witnesses(p, win, sub) > 0
+    assert check_subsolution(p, win, sub) == lo
+
+
+def test_inflated_points_are_dropped_and_the_rest_still_checks():
+    from surecost.symbolic.bounds import certify_lower
+
+    p = grid()
+    win, m, corners, lower, search = _searched(p)
+    for z in lower.value:  # raise every other point by 30 %: those cannot pass
+        for k in range(0, len(lower.value[z]), 2):
+            lower.value[z][k] *= 1.3
+    sub = certify_lower(p, win, m, corners, lower)
+    assert 0 < sub.stats["kept"] < sub.stats["candidates"]
+    check_witnesses(p, win, sub)
+    lo = check_subsolution(p, win, sub)
+    assert lo <= F(44, 10)  # still below the optimum's upper bound

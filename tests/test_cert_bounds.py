@@ -126,6 +126,36 @@ def evidence(name: str):
     return fsc, SubSolution({}, points), Fraction(cert["claim"]["lower"]), res
 
 
+def with_witnesses(problem, win, sub) -> SubSolution:
+    """Return ``sub`` with witness[i][(a, z)] = the point with the largest sawtooth term at
+    b_i^{a,z} (evidence.py; in a closed belief MDP the successor itself, λ = 1)."""
+    def lc(b):
+        return sum((p * sub.corners.get(s, Fraction(0)) for s, p in b.items()), Fraction(0))
+
+    def term(j, b):
+        bj, vj = sub.points[j]
+        return min(b.get(s, Fraction(0)) / p for s, p in bj.items()) * (vj - lc(bj))
+
+    wit = []
+    for bi, _ in sub.points:
+        mine = {}
+        for a in win.allow[frozenset(bi)]:
+            for _, b in _update(problem, bi, a):
+                if min(b) in problem.target:
+                    continue
+                j = max(range(len(sub.points)), key=lambda j: term(j, b))
+                if term(j, b) > 0:
+                    mine[(a, problem.obs[min(b)])] = j
+        wit.append(mine)
+    return SubSolution(sub.corners, sub.points, wit)
+
+
+def witness_cert(name: str = "cheese_small"):
+    """The exact evidence of ``name`` with witnesses (one point per successor)."""
+    _, sub, _, res = evidence(name)
+    return bounds_cert(name, sub=with_witnesses(res.problem, res.win, sub))
+
+
 def _path(name):
     from test_cert_roundtrip import model_path
 
@@ -180,6 +210,37 @@ def test_with_paper_dags_the_best_bound_is_claimed():
     bad = copy.deepcopy(cert)
     bad["claim"]["lower"] = "7"  # true but weaker than the evidence: not the claim it proves
     assert failed(recheck(bad, "robot_ran", problem)) == "bounds"
+
+
+def test_witness_certificate_verifies_and_each_wrong_witness_fails():
+    cert, problem = witness_cert()
+    assert recheck(cert, "cheese_small", problem).verdict == VERIFIED
+    pts = cert["subsolution"]["points"]
+    assert all("witness" in pt for pt in pts) and any(pt["witness"] for pt in pts)
+    i = next(i for i, pt in enumerate(pts) if pt["witness"])
+    an, by = next(iter(pts[i]["witness"].items()))
+    zn = next(iter(by))
+    for change in ("range", "action", "observation"):
+        bad = copy.deepcopy(cert)
+        w = bad["subsolution"]["points"][i]["witness"]
+        if change == "range":
+            w[an][zn] = len(pts)
+        elif change == "action":
+            w["no such action"] = w.pop(an)
+        else:
+            w[an]["no such observation"] = w[an].pop(zn)
+        rep = recheck(bad, "cheese_small", problem)
+        assert failed(rep) == "subsolution-corners", rep.lines()  # read with the corners
+    # Exact evidence is tight: with no witness at all, some point's backup falls below v
+    # (its successors valued by the corners, which are 0 here).
+    bad = copy.deepcopy(cert)
+    for pt in bad["subsolution"]["points"]:
+        pt["witness"] = {}
+    assert failed(recheck(bad, "cheese_small", problem)) == "subsolution-points"
+    # without the field every successor gets the full sawtooth again
+    for pt in bad["subsolution"]["points"]:
+        del pt["witness"]
+    assert recheck(bad, "cheese_small", problem).verdict == VERIFIED
 
 
 def _mut(name, fn):

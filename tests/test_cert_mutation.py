@@ -240,7 +240,8 @@ def test_mutants_are_all_killed():
 # missing next / value / initial entry, a leaf flag flipped or a dangling `continue` are
 # all caught. Raising an FSC value or lowering a point can leave a valid (weaker) witness,
 # and an action swap is only generated where the new action is worse at some pair.
-BOUNDS_BASES = ["fig3", "cheese_small", "robot_ran", "rounds_half", "trap0", "leaves"]
+BOUNDS_BASES = ["fig3", "cheese_small", "robot_ran", "rounds_half", "trap0", "leaves",
+                "witness"]
 BOUNDS_PER_BASE = 25
 
 
@@ -250,6 +251,11 @@ def _bounds_base(name):
     if name == "leaves":
         cert, problem, _, _ = valued_leaves_cert()
         return cert, problem, "robot_ran"
+    if name == "witness":  # every point names one witness point per successor
+        from test_cert_bounds import witness_cert
+
+        cert, problem = witness_cert("cheese_small")
+        return cert, problem, "cheese_small"
     cert, problem = bounds_cert(name)
     return cert, problem, name
 
@@ -280,10 +286,13 @@ def _swap_is_worse(c, problem, nd_i, new):
     return False
 
 
-def mutate_bounds(c, problem, rng: random.Random):
+WITNESS_OPS = ["witness_range", "witness_name", "witness_drop"]
+
+
+def mutate_bounds(c, problem, rng: random.Random, ops=None):
     """Return (operator, certificate) of one mutant of the new blocks, or None if n/a."""
     c = copy.deepcopy(c)
-    op = rng.choice(BOUNDS_OPS)
+    op = rng.choice(ops or BOUNDS_OPS)
     sub, fsc = c.get("subsolution"), c.get("fsc")
     target = sorted(problem.state_name(s) for s in problem.target)
     if op in ("point_up", "point_target", "point_sum", "point_state"):
@@ -302,6 +311,30 @@ def mutate_bounds(c, problem, rng: random.Random):
         else:
             k = rng.choice(sorted(pt["belief"]))
             pt["belief"][k + "0"] = pt["belief"].pop(k)
+    elif op in ("witness_range", "witness_name", "witness_drop"):
+        # a witness naming no point or an unknown action/observation is malformed; dropping
+        # every witness of a point whose every allowed action has one values all its
+        # successors by the corners (0 here), strictly below the tight exact backup
+        allow = {frozenset(c["states"][j] for j in u["states"]): u.get("allow", [])
+                 for u in c["supports"]}
+        pts = [pt for pt in (sub or {}).get("points", []) if pt.get("witness")]
+        if op == "witness_drop":
+            pts = [pt for pt in pts if set(allow.get(frozenset(pt["belief"]), [None]))
+                   <= set(pt["witness"])]
+        if not pts:
+            return None
+        pt = rng.choice(pts)
+        an = rng.choice(sorted(pt["witness"]))
+        zn = rng.choice(sorted(pt["witness"][an]))
+        if op == "witness_range":
+            pt["witness"][an][zn] = len(sub["points"]) + rng.randrange(3)
+        elif op == "witness_name":
+            if rng.random() < 0.5:
+                pt["witness"][an + "0"] = pt["witness"].pop(an)
+            else:
+                pt["witness"][an][zn + "0"] = pt["witness"][an].pop(zn)
+        else:
+            pt["witness"] = {}
     elif op == "corner_target":
         if not sub:
             return None
@@ -369,8 +402,9 @@ def test_bounds_mutants_are_all_killed():
         assert recheck(cert, name, problem, model).verdict == "VERIFIED", base
         made = 0
         while made < BOUNDS_PER_BASE:
-            if rng.random() < 0.75:
-                m = mutate_bounds(cert, problem, rng)
+            if rng.random() < 0.75:  # the witness base: mostly the witness operators
+                ops = WITNESS_OPS if base == "witness" and rng.random() < 0.6 else None
+                m = mutate_bounds(cert, problem, rng, ops)
                 m = m and (m[0], m[1], model)
             else:  # the old operators on the new certificates
                 m = mutate(cert, model, rng, actions + ["zz"])
@@ -387,6 +421,7 @@ def test_bounds_mutants_are_all_killed():
             made += 1
             total += 1
     assert total >= 100, total
-    assert all(per_op[op] for op in set(BOUNDS_OPS)), per_op
+    assert all(per_op[op] for op in BOUNDS_OPS + WITNESS_OPS), [
+        op for op in BOUNDS_OPS + WITNESS_OPS if not per_op[op]]
     print(f"\nbounds mutants: {total}, none VERIFIED; per operator: "
           f"{dict(sorted(per_op.items()))}")
