@@ -544,6 +544,7 @@ class _PaperChecker(StateWinMixin):
         self.expanded: dict = {}
         self.in_t: dict = {}
         self.steps: dict = {}
+        self.bplans: dict = {}  # (model states, action) -> update plan (bounds._bplan)
 
     def _nodes(self, name: str):
         """Read the nodes of DAG ``name``: canonical beliefs with winning supports.
