@@ -55,6 +55,7 @@ from .evidence import FSC, SubSolution
 
 SCALE_BITS = 30  # dyadic grid of rounded values and beliefs
 _BIG = 1e300
+_DEBUG_IMPROVE = bool(__import__('os').environ.get('SURECOST_DEBUG_IMPROVE'))
 
 
 @dataclass
@@ -307,15 +308,35 @@ class _Upper:
         self.ids: dict[int, list[int]] = {z: [] for z in m.cls}
         self.nodes: list[tuple] = []  # (z, action, next{z': node}) ; next of target z' = -1
         self.alpha: list[tuple[np.ndarray, np.ndarray]] = []
+        self.born: dict[int, _Belief] = {}  # search node -> the belief it was backed up at
 
-    def add_node(self, z, a, nxt, alpha, bad) -> int:
+    def add_node(self, z, a, nxt, alpha, bad, belief=None) -> int:
         i = len(self.nodes)
         self.nodes.append((z, a, nxt))
         self.alpha.append((alpha, bad))
         self.val[z].add(np.where(bad, 0.0, alpha))
         self.bad[z].add(bad.astype(float))
         self.ids[z].append(i)
+        if belief is not None:
+            self.born[i] = belief
         return i
+
+    def set_alpha(self, i: int, alpha: np.ndarray, bad: np.ndarray) -> None:
+        """Replace node i's alpha vector (after :func:`improve_fsc` re-evaluated it)."""
+        z = self.nodes[i][0]
+        row = self.row_of(i)
+        self.alpha[i] = (alpha, bad)
+        self.val[z].a[row] = np.where(bad, 0.0, alpha)
+        self.bad[z].a[row] = bad.astype(float)
+
+    def row_of(self, i: int) -> int:
+        rows = getattr(self, "_rows", None)
+        if rows is None or len(rows) != len(self.nodes):
+            rows = self._rows = {}
+            for ids in self.ids.values():
+                for r, j in enumerate(ids):
+                    rows[j] = r
+        return rows[i]
 
     bottom = None
 
@@ -573,7 +594,7 @@ class _Search:
             return
         if best[0] < cur - 1e-7 * (1 + abs(cur)):
             alpha, bad = self.U.alpha_of(b.z, best[1], best[2])
-            self.U.add_node(b.z, best[1], best[2], alpha, bad)
+            self.U.add_node(b.z, best[1], best[2], alpha, bad, b)
 
     def _pick(self, a: int, b: _Belief, onpath: set):
         """Return (weighted gap, P(z), child) of the child of (b, a) off the path with the
@@ -653,6 +674,212 @@ class _Search:
                 lo, hi = self.bounds()
                 progress(BoundsStep(self.trials, lo, hi, now - t_start, self.L.count,
                                     len(self.U.nodes)))
+
+
+# ---------------------------------------------------------------------------------------
+# Stage 2b: controller improvement with cycles (policy iteration on the search nodes).
+
+def _batch_best(U: _Upper, z: int, X: np.ndarray, R: np.ndarray, chunk: int = 4096):
+    """Return (values, node ids) of the best node of class z for each row of X (beliefs),
+    among the nodes defined (not bad) on every state of the matching row of the mask R."""
+    val, badm, ids = U.val[z].view, U.bad[z].view, np.asarray(U.ids[z], dtype=np.int64)
+    vals = np.full(len(X), np.inf)
+    who = np.full(len(X), -1, dtype=np.int64)
+    if not len(ids):
+        return vals, who
+    for k in range(0, len(X), chunk):
+        xb = X[k:k + chunk]
+        v = xb @ val.T
+        v[(R[k:k + chunk].astype(float) @ badm.T) > 0] = np.inf
+        j = np.argmin(v, axis=1)
+        vals[k:k + chunk] = v[np.arange(len(xb)), j]
+        who[k:k + chunk] = np.where(np.isfinite(vals[k:k + chunk]), ids[j], -1)
+    return vals, who
+
+
+def _evaluate(m: _Model, U: _Upper, nodes: dict):
+    """Exact-in-floats values of the search nodes ``nodes`` {i: (z, a, next)} on the product
+    chain (all class states), the other nodes' alphas held fixed. Returns {i: (alpha, bad)}:
+    bad = a missing next node, a bad fixed entry reachable, or a pair that cannot reach an
+    exit (improper); the rest solve (I − P) x = c + (fixed part) by a sparse LU."""
+    import scipy.sparse as sp
+    from scipy.sparse.linalg import spsolve
+
+    from .bottom import _reach_back
+
+    order = sorted(nodes)
+    off, tot = {}, 0
+    for i in order:
+        off[i] = tot
+        tot += len(m.cls[nodes[i][0]])
+    const = np.zeros(tot)
+    bad0 = np.zeros(tot, dtype=bool)
+    rs, cs, ps = [], [], []
+    for i in order:
+        z, a, nxt = nodes[i]
+        cost, blocks = m.blocks(z, a)
+        o = off[i]
+        d = len(cost)
+        const[o:o + d] += cost
+        for z2, (mm, _, mb) in blocks.items():
+            j = nxt.get(z2)
+            if j is None:
+                bad0[o:o + d] |= np.asarray(mb.sum(axis=1)).ravel() > 0
+            elif j in off:
+                c = mm.tocoo()
+                rs.append(c.row + o)
+                cs.append(c.col + off[j])
+                ps.append(c.data)
+            else:
+                av, ab = U.alpha[j]
+                const[o:o + d] += mm @ np.where(ab, 0.0, av)
+                bad0[o:o + d] |= (mb @ ab.astype(float)) > 0
+    cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dtype=dt))
+    src, dst, pr = cat(rs, np.int64), cat(cs, np.int64), cat(ps, float)
+    out_mass = np.bincount(src, weights=pr, minlength=tot)
+    exitp = out_mass < 1.0 - 1e-12  # mass to T or to a fixed node
+    bad = _reach_back(tot, src, dst, bad0)
+    keep = ~bad[src] & ~bad[dst]
+    ok = _reach_back(tot, src[keep], dst[keep], exitp & ~bad)
+    bad = _reach_back(tot, src, dst, bad | ~ok)
+    good = np.nonzero(~bad)[0]
+    x = np.full(tot, np.inf)
+    if len(good):
+        gi = np.full(tot, -1, dtype=np.int64)
+        gi[good] = np.arange(len(good))
+        e = ~bad[src] & ~bad[dst]
+        P = sp.csr_matrix((pr[e], (gi[src[e]], gi[dst[e]])), shape=(len(good), len(good)))
+        A = (sp.identity(len(good), format="csc") - P.tocsc()).tocsc()
+        with np.errstate(all="ignore"):
+            sol = np.asarray(spsolve(A, const[good])).ravel()
+        if not np.isfinite(sol).all() or (sol < -1e-9).any():
+            return None
+        x[good] = sol
+    res = {}
+    for i in order:
+        d = len(m.cls[nodes[i][0]])
+        xs, bs = x[off[i]:off[i] + d].copy(), bad[off[i]:off[i] + d].copy()
+        xs[bs] = 0.0
+        res[i] = (xs, bs)
+    return res
+
+
+def improve_fsc(m: _Model, win, U: _Upper, roots: list, deadline: float | None = None,
+                rounds: int = 5) -> dict:
+    """Policy iteration on the search nodes (cycles allowed), floats only.
+
+    Every search node n (created at belief b_n) is re-pointed to the best action a and next
+    nodes for b_n among ALL nodes (newer ones too): next[z] minimises α·b_n^{a,z} among the
+    nodes defined on every state that n's defined states G_n reach under a with
+    observation z (so the new controller stays defined wherever the old one was: no
+    missing next node is reachable from a defined pair). The controller is then evaluated
+    on its product chain (:func:`_evaluate`); nodes that became undefined (improper) or
+    worse at their own belief are reverted until none is; the round is kept only when the
+    value at the roots does not get worse. :func:`certify_upper` re-checks the result
+    exactly, so soundness does not rest on any of this.
+    """
+    stats = {"rounds": 0, "changed": 0, "before": None, "after": None}
+    born = U.born
+
+    def root_value():
+        return sum(p * U(b) for p, b in roots)
+
+    stats["before"] = root_value()
+    for _ in range(rounds):
+        if deadline is not None and time.monotonic() > deadline:
+            break
+        ids = sorted(born)
+        if not ids:
+            break
+        t_round = time.monotonic()
+        # candidate (node, action): one row per reached observation class, batched per class
+        items = []  # (node, action, cost, [(p or 0, z, row)])
+        per_z: dict[int, tuple[list, list]] = {}
+        for i in ids:
+            b = born[i]
+            z = b.z
+            good = (~U.alpha[i][1]).astype(float)
+            for a in win.allow[b.u]:
+                c, kids = _succ(m, b, a)
+                kx = {k.z: (p, k.x) for p, k in kids}
+                rows = []
+                for z2, (_, mt, mb) in m.blocks(z, a)[1].items():
+                    reach = (mb.T @ good) > 0
+                    if not reach.any():
+                        continue
+                    p, x = kx.get(z2, (0.0, None))
+                    if x is None:
+                        x = reach / reach.sum()
+                    xs, rs = per_z.setdefault(z2, ([], []))
+                    rows.append((p, z2, len(xs)))
+                    xs.append(x)
+                    rs.append(reach | (x > 0))
+                items.append((i, a, c, rows))
+        best_z = {z: _batch_best(U, z, np.array(xs), np.array(rs)) for z, (xs, rs) in
+                  per_z.items()}
+        cand: dict[int, tuple] = {}
+        for i, a, c, rows in items:
+            q = c
+            nxt = {}
+            for p, z2, r in rows:
+                v, j = best_z[z2][0][r], best_z[z2][1][r]
+                if j < 0:
+                    q = math.inf
+                    break
+                q += p * v
+                nxt[z2] = int(j)
+            if math.isfinite(q) and (i not in cand or q < cand[i][0]):
+                cand[i] = (q, a, nxt)
+        old = {i: (U.nodes[i], U.alpha[i]) for i in ids}
+        own_old = {i: float(U.alpha[i][0] @ born[i].x) if not U.alpha[i][1][born[i].idx].any()
+                   else math.inf for i in ids}
+        new = {}
+        for i in ids:
+            z, a, nxt = U.nodes[i]
+            if i in cand:
+                q, a2, nx2 = cand[i]
+                if q < own_old[i] - 1e-9 * (1 + abs(own_old[i])) and (a2, nx2) != (a, nxt):
+                    new[i] = (z, a2, nx2)
+                    continue
+            new[i] = (z, a, nxt)
+        got = None
+        for _fix in range(8):  # revert the nodes that got undefined or worse at their belief
+            if not any(new[i] != old[i][0] for i in ids):
+                break
+            got = _evaluate(m, U, new)
+            if got is None:
+                break
+            worse = [i for i in ids if new[i] != old[i][0] and (
+                got[i][1][born[i].idx].any() or float(got[i][0] @ born[i].x)
+                > own_old[i] + 1e-9 * (1 + abs(own_old[i])))]
+            if _DEBUG_IMPROVE:
+                nb = sum(1 for i in worse if got[i][1][born[i].idx].any())
+                print("fix", _fix, "changed", sum(1 for i in ids if new[i] != old[i][0]),
+                      "worse", len(worse), "undefined", nb, flush=True)
+            if not worse:
+                break
+            for i in worse:
+                new[i] = old[i][0]
+            got = None
+        if got is None:
+            break
+        nchg = sum(1 for i in ids if new[i] != old[i][0])
+        before = root_value()
+        for i in ids:
+            U.nodes[i] = new[i]
+            U.set_alpha(i, *got[i])
+        after = root_value()
+        stats["rounds"] += 1
+        if _DEBUG_IMPROVE:
+            print("improve", nchg, before, after, round(time.monotonic() - t_round, 2), flush=True)
+        if not after <= before + 1e-9 * (1 + abs(before)):
+            for i in ids:  # worse at the roots: undo the round
+                U.nodes[i] = old[i][0]
+                U.set_alpha(i, *old[i][1])
+            break
+        stats["changed"] += nchg
+    stats["after"] = root_value()
+    return stats
 
 
 # ---------------------------------------------------------------------------------------
@@ -1327,6 +1554,13 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             chunk *= 2
             t0 = search.trials
             search.run(sdl, progress, start, goal)
+            # policy iteration on the search nodes: half the chunk's time, and at most
+            # half of what is left before the deadline (the rest is for certification)
+            t1 = time.monotonic()
+            idl = t1 + 0.5 * max(0.0, sdl - now)
+            stats.setdefault("improve", []).append(
+                improve_fsc(m, win, upper, search.roots, idl if deadline is None
+                            else min(idl, t1 + 0.5 * max(0.0, deadline - t1))))
             lo, hi = search.bounds()
             cd = time.monotonic() + max(30.0, chunk / 2)
             certify(cd if deadline is None else min(deadline, cd))
