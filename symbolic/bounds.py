@@ -714,7 +714,11 @@ def _evaluate(m: _Model, U: _Upper, nodes: dict):
         tot += len(m.cls[nodes[i][0]])
     const = np.zeros(tot)
     bad0 = np.zeros(tot, dtype=bool)
+    x0 = np.zeros(tot)
+    for i in order:
+        x0[off[i]:off[i] + len(m.cls[nodes[i][0]])] = U.alpha[i][0]
     rs, cs, ps = [], [], []
+    coo = m.__dict__.setdefault("_coo", {})
     for i in order:
         z, a, nxt = nodes[i]
         cost, blocks = m.blocks(z, a)
@@ -726,7 +730,9 @@ def _evaluate(m: _Model, U: _Upper, nodes: dict):
             if j is None:
                 bad0[o:o + d] |= np.asarray(mb.sum(axis=1)).ravel() > 0
             elif j in off:
-                c = mm.tocoo()
+                c = coo.get((z, a, z2))
+                if c is None:
+                    c = coo[(z, a, z2)] = mm.tocoo()
                 rs.append(c.row + o)
                 cs.append(c.col + off[j])
                 ps.append(c.data)
@@ -749,9 +755,25 @@ def _evaluate(m: _Model, U: _Upper, nodes: dict):
         gi[good] = np.arange(len(good))
         e = ~bad[src] & ~bad[dst]
         P = sp.csr_matrix((pr[e], (gi[src[e]], gi[dst[e]])), shape=(len(good), len(good)))
-        A = (sp.identity(len(good), format="csc") - P.tocsc()).tocsc()
-        with np.errstate(all="ignore"):
-            sol = np.asarray(spsolve(A, const[good])).ravel()
+        A = (sp.identity(len(good), format="csr") - P).tocsr()
+        rhs = const[good]
+        sol = None
+        if x0 is not None:  # Krylov solve from the previous values (a sparse LU is slow)
+            from scipy.sparse.linalg import bicgstab
+
+            with np.errstate(all="ignore"):
+                try:
+                    sol, info = bicgstab(A, rhs, x0=x0[good], rtol=1e-13, atol=0.0,
+                                         maxiter=5000)
+                except TypeError:  # older scipy: tol instead of rtol
+                    sol, info = bicgstab(A, rhs, x0=x0[good], tol=1e-13, maxiter=5000)
+            res = np.abs(A @ sol - rhs) if info == 0 else None
+            if res is None or not np.isfinite(sol).all() or res.max() > 1e-9 * (
+                    1 + float(np.abs(sol).max())):
+                sol = None
+        if sol is None:
+            with np.errstate(all="ignore"):
+                sol = np.asarray(spsolve(A.tocsc(), rhs)).ravel()
         if not np.isfinite(sol).all() or (sol < -1e-9).any():
             return None
         x[good] = sol
@@ -795,7 +817,10 @@ def improve_fsc(m: _Model, win, U: _Upper, roots: list, deadline: float | None =
         # candidate (node, action): one row per reached observation class, batched per class
         items = []  # (node, action, cost, [(p or 0, z, row)])
         per_z: dict[int, tuple[list, list]] = {}
-        for i in ids:
+        for n_i, i in enumerate(ids):
+            if deadline is not None and (n_i & 63) == 0 and time.monotonic() > deadline:
+                stats["after"] = root_value()
+                return stats  # out of time: this round changed nothing yet
             b = born[i]
             z = b.z
             good = (~U.alpha[i][1]).astype(float)
@@ -803,8 +828,8 @@ def improve_fsc(m: _Model, win, U: _Upper, roots: list, deadline: float | None =
                 c, kids = _succ(m, b, a)
                 kx = {k.z: (p, k.x) for p, k in kids}
                 rows = []
-                for z2, (_, mt, mb) in m.blocks(z, a)[1].items():
-                    reach = (mb.T @ good) > 0
+                for z2, (_, mt, _) in m.blocks(z, a)[1].items():
+                    reach = (mt @ good) > 0  # probabilities are positive
                     if not reach.any():
                         continue
                     p, x = kx.get(z2, (0.0, None))
@@ -844,7 +869,9 @@ def improve_fsc(m: _Model, win, U: _Upper, roots: list, deadline: float | None =
             new[i] = (z, a, nxt)
         got = None
         for _fix in range(8):  # revert the nodes that got undefined or worse at their belief
-            if not any(new[i] != old[i][0] for i in ids):
+            if not any(new[i] != old[i][0] for i in ids) or (
+                    _fix and deadline is not None and time.monotonic() > deadline):
+                got = None
                 break
             got = _evaluate(m, U, new)
             if got is None:
