@@ -57,7 +57,6 @@ from .evidence import FSC, SubSolution
 
 SCALE_BITS = 30  # dyadic grid of rounded values and beliefs
 _BIG = 1e300
-_DEBUG_IMPROVE = bool(__import__('os').environ.get('SURECOST_DEBUG_IMPROVE'))
 
 
 @dataclass
@@ -849,7 +848,6 @@ def improve_fsc(m: _Model, win, U: _Upper, roots: list, deadline: float | None =
         ids = sorted(born)
         if not ids:
             break
-        t_round = time.monotonic()
         # candidate (node, action): one row per reached observation class, batched per class
         items = []  # (node, action, cost, [(p or 0, z, row)])
         per_z: dict[int, tuple[list, list]] = {}
@@ -915,10 +913,6 @@ def improve_fsc(m: _Model, win, U: _Upper, roots: list, deadline: float | None =
             worse = [i for i in ids if new[i] != old[i][0] and (
                 got[i][1][born[i].idx].any() or float(got[i][0] @ born[i].x)
                 > own_old[i] + 1e-9 * (1 + abs(own_old[i])))]
-            if _DEBUG_IMPROVE:
-                nb = sum(1 for i in worse if got[i][1][born[i].idx].any())
-                print("fix", _fix, "changed", sum(1 for i in ids if new[i] != old[i][0]),
-                      "worse", len(worse), "undefined", nb, flush=True)
             if not worse:
                 break
             for i in worse:
@@ -933,8 +927,6 @@ def improve_fsc(m: _Model, win, U: _Upper, roots: list, deadline: float | None =
             U.set_alpha(i, *got[i])
         after = root_value()
         stats["rounds"] += 1
-        if _DEBUG_IMPROVE:
-            print("improve", nchg, before, after, round(time.monotonic() - t_round, 2), flush=True)
         if not after <= before + 1e-9 * (1 + abs(before)):
             for i in ids:  # worse at the roots: undo the round
                 U.nodes[i] = old[i][0]
