@@ -3,6 +3,7 @@
     /tmp/venv/bin/python benchmarks/bench_bounds.py            # quick rows (about 2 min)
     /tmp/venv/bin/python benchmarks/bench_bounds.py --long     # + Hallway, Hallway2, RockSample
     /tmp/venv/bin/python benchmarks/bench_bounds.py --only grid --write
+    /tmp/venv/bin/python benchmarks/bench_bounds.py --only hallway --limit 150   # shorter long row
 
 Each row runs ``surecost.api.solve(..., method="bounds")`` with a wall-clock limit, records
 the exact certified bounds, the relative gap (upper − lower)/lower, wall and CPU seconds
@@ -168,6 +169,8 @@ def main(argv=None) -> int:
     ap.add_argument("--write", action="store_true", help="update benchmarks/RESULTS.md")
     ap.add_argument("--merge", default=None, help="JSON lines file of earlier rows to include")
     ap.add_argument("--json", default=None, help="append each row as a JSON line here")
+    ap.add_argument("--limit", type=float, default=None,
+                    help="override the wall-clock limit (s) of the 10-minute rows (shown in the table)")
     args = ap.parse_args(argv)
     keys = set(args.only.split(",")) if args.only else None
     rows = []
@@ -178,6 +181,8 @@ def main(argv=None) -> int:
             continue
         if keys is None and row[6] and not args.long:
             continue
+        if args.limit is not None and row[6]:
+            row = row[:5] + (int(args.limit) if args.limit == int(args.limit) else args.limit,) + row[6:]
         r = run_row(row, verify=True)
         rows = [x for x in rows if x["key"] != r["key"]] + [r]
         print(json.dumps(r), flush=True)
