@@ -136,30 +136,34 @@ finite-state controller on its product chain; both re-checked exactly before bei
 Gap = (upper − lower)/lower. Wall time excludes parsing; CPU includes it."""
 
 
-NOTES = """Notes.
+NOTES = """Notes (rows measured at commits 35844fa–962ee2a, 2026-12-13; each row one run).
 - Fig. 3, the cheese maze and F(3) have a finite reachable belief MDP: the paper's exact
   closure gives the values, which pass the sub-solution check, so lower = upper exactly
   (F(3): 3·2^30 − 2). F(3)'s time is almost all in `iteration.solve_closed`'s float value
   iteration that seeds its policy iteration (values near 3·10^9 converge slowly), not in
   the bounds code.
-- Grid 4×3 (unit): certified gap ≤ 2 % in well under 60 s CPU (the paper's Algorithm 1
-  stalls at [3.26, 9.22] after 40 s; Storm: lower 3.80, no upper bound).
-- RockSample: H7's cost version (`benchmarks/models/rocksample_*.prism`). [4,4] is
-  certified within 10 %; its upper bound is the support-based controller alone.
+- Grid 4×3 (unit): certified gap ≤ 2 % well within 60 s (the paper's Algorithm 1 stalls at
+  [3.26, 9.22] after 40 s; Storm: lower 3.80, no upper bound). It takes more CPU than the
+  earlier 9.3 s: trials now go down to a path-weighted gap (this ended a livelock on
+  Hallway), so each trial does more backups.
+- RockSample (our cost version, `benchmarks/models/rocksample_*.prism`): [4,4] is certified
+  within 10 % in seconds. [5,5] and [5,7] (10 min) and [7,8] (150 s, `--limit 150`) are
+  not: their certified lower bounds now follow the float search (exact check in integers
+  with one witness point per successor, `symbolic/lowercert.py`; before, the lower bound
+  stayed at the corner bound 11 on [5,5]), but the search itself has not closed the gap.
+  RockSample[7,8] at 150 s is tighter than Storm's 50 s interval on both sides
+  (Storm [21.25, 70.19], see `large-bounds`).
 - Hallway / Hallway2 (noisy observations, the file's start, goal absorbing, cost 1 per
-  step including the initial step): the almost-sure analysis alone takes ~100 s on
-  Hallway (2759 supports); no proper *single-action* support policy was found there, so
-  the bottom controller cycles through Allow(U) (deterministic stand-in for σ_allow) and
-  is improved greedily. The 10 % target is not met on them (see the gap column).
-- On Hallway, Hallway2 and RockSample[5,5] the certified lower bound is only the corner
-  (fully observable MDP) bound: the float search gets much higher (RockSample[5,5]: 14.43
-  after 75 s) but the exact sub-solution check of its ~3000-5000 points did not finish in
-  its 30-60 s budget (the previous certified value is kept). Speeding up that check
-  (cheaper exact belief updates for many distinct supports) is the open item. Storm on
-  Hallway (150 s): [13.03, 158.2]; our certified upper 71.65 is lower, our lower is not
-  higher. The Hallway row was measured at commit ea8514c, the others at 11fce87-378e445.
-- RockSample[5,7] and [7,8] were not run (time).
-- Wall-clock times were taken with 3–4 other CPU jobs on the 2 cores: compare CPU s."""
+  step including the initial step), `--limit 150`: the certified lower bound is above the
+  corner bound but below Storm's, and the certified upper bound stays in the hundreds: the
+  controller's leaves continue with support-based bottom nodes whose values are ~500–700
+  (noisy beliefs never shrink their support, so single actions per support are poor);
+  re-pointing the search's nodes with cycles (policy iteration on the controller) helps
+  only a little (Hallway 751 → 697). An earlier 10-minute Hallway run (commit ea8514c)
+  reached upper 71.65 with the bottom controller since replaced (at a 90 s limit that code
+  gave 1018: its setup took most of the time). The 10 % target is not met on them.
+- Wall-clock times were taken with other CPU jobs on the 2 cores (load column in the JSON
+  lines): compare CPU s."""
 
 
 def main(argv=None) -> int:
