@@ -698,8 +698,11 @@ class _Search:
             if hi - lo <= tgt or time.monotonic() > deadline:
                 return
             p, b = max(self.roots, key=lambda r: r[0] * (self.U(r[1]) - self.L(r[1])))
-            # a trial that changes nothing would repeat itself: go deeper next time
-            if self.trial(b, tgt * 0.5 * self.scale):
+            # a trial that does not narrow the gap at the roots would repeat itself (points
+            # added at shallow beliefs that do not lift b0): go deeper next time
+            self.trial(b, tgt * 0.5 * self.scale)
+            lo2, hi2 = self.bounds()
+            if (hi2 - lo2) < (hi - lo) - 1e-9 * (1 + abs(hi - lo)):
                 self.scale = min(1.0, self.scale * 2.0)
             else:
                 self.scale = max(1e-3, self.scale * 0.25)
