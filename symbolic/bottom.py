@@ -155,6 +155,21 @@ def _reach_back(n: int, src: np.ndarray, dst: np.ndarray, start: np.ndarray) -> 
 # ---------------------------------------------------------------------------------------
 # The support controller.
 
+def _lookup(k: np.ndarray, dense, keys: np.ndarray, vals, missing: str) -> np.ndarray:
+    """Map the integer keys k through a dense table (entries < 0: absent) when there is
+    one, else through the sorted ``keys`` (values ``vals``, or the key's index when None);
+    RuntimeError(missing) when a key is absent."""
+    if dense is not None:
+        v = dense[k]
+        if len(v) and v.min() < 0:
+            raise RuntimeError(missing)
+        return v
+    i = np.searchsorted(keys, k)
+    if len(k) and (i.max() >= len(keys) or (keys[i] != k).any()):
+        raise RuntimeError(missing)
+    return i if vals is None else vals[i]
+
+
 class _Supports:
     """Controller supports (node sets) with their states laid out contiguously.
 
@@ -205,28 +220,12 @@ class _Supports:
 
     def next_support(self, uid: np.ndarray, a, z: np.ndarray) -> np.ndarray:
         k = (uid * self.na + a) * self.nz + z
-        if self.udense is not None:
-            v = self.udense[k]
-            if len(v) and v.min() < 0:
-                raise RuntimeError("missing support update")
-            return v
-        i = np.searchsorted(self.ukeys, k)
-        if len(k) and (i.max() >= len(self.ukeys) or (self.ukeys[i] != k).any()):
-            raise RuntimeError("missing support update")
-        return self.uvals[i]
+        return _lookup(k, self.udense, self.ukeys, self.uvals, "missing support update")
 
     def pos(self, uid: np.ndarray, t: np.ndarray) -> np.ndarray:
         """Index of (t, U_uid) in the contiguous support-state layout."""
         k = uid * self.m.n + t
-        if self.pdense is not None:
-            v = self.pdense[k]
-            if len(v) and v.min() < 0:
-                raise RuntimeError("state outside its support")
-            return v
-        i = np.searchsorted(self.gkey, k)
-        if len(k) and (i.max() >= len(self.gkey) or (self.gkey[i] != k).any()):
-            raise RuntimeError("state outside its support")
-        return i
+        return _lookup(k, self.pdense, self.gkey, None, "state outside its support")
 
 
 class _Chain:
