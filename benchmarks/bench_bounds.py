@@ -23,6 +23,8 @@ import time
 from fractions import Fraction
 from pathlib import Path
 
+from results_md import write_section as _write_block
+
 REPO = Path(__file__).resolve().parents[1]
 EXTERNAL = REPO.parent / "shared" / "benchmarks" / "external"
 RESULTS = REPO / "benchmarks" / "RESULTS.md"
@@ -118,14 +120,7 @@ def table(rows: list[dict]) -> str:
 
 
 def write_section(text: str) -> None:
-    body = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
-    block = f"{BEGIN}\n{text}\n{END}"
-    if BEGIN in body and END in body:
-        a, b = body.index(BEGIN), body.index(END) + len(END)
-        body = body[:a] + block + body[b:]
-    else:
-        body = body.rstrip("\n") + "\n\n" + block + "\n"
-    RESULTS.write_text(body)
+    _write_block(BEGIN, END, f"{BEGIN}\n{text}\n{END}", RESULTS)
 
 
 SECTION_HEAD = """## Certified bounds beyond the paper (`solve --method bounds`)

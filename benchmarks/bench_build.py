@@ -28,6 +28,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from results_md import write_section as _write_block
+
 REPO = Path(__file__).resolve().parents[1]
 EXTERNAL = REPO.parent / "shared" / "benchmarks" / "external"
 RESULTS = REPO / "benchmarks" / "RESULTS.md"
@@ -193,19 +195,8 @@ def section(cas, prism, storm, repeat) -> str:
 
 
 def write_section(text: str) -> None:
-    if RESULTS.exists():
-        old = RESULTS.read_text()
-    else:
-        old = "# Benchmark results\n\nEach section is written by its script in `benchmarks/`.\n"
-    if BEGIN in old and END in old:
-        head, rest = old.split(BEGIN, 1)
-        _, tail = rest.split(END, 1)
-        new = head + text + tail
-    else:
-        new = old.rstrip("\n") + "\n\n" + text + "\n"
-    tmp = RESULTS.with_suffix(".md.tmp")
-    tmp.write_text(new)
-    tmp.replace(RESULTS)
+    _write_block(BEGIN, END, text, RESULTS)
+
 
 
 def main(argv=None) -> int:

@@ -28,6 +28,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from results_md import write_section as _write_block
+
 REPO = Path(__file__).resolve().parents[1]
 EXT = REPO.parent / "shared" / "benchmarks" / "external"
 sys.path.insert(0, str(REPO / "tests"))
@@ -326,15 +328,8 @@ def bounds_table(rows) -> str:
 
 
 def write_section(text: str) -> None:
-    path = REPO / "benchmarks" / "RESULTS.md"
-    body = path.read_text() if path.exists() else "# Benchmark results\n"
     begin, end = "<!-- check:begin -->", "<!-- check:end -->"
-    block = f"{begin}\n{text}\n{end}"
-    if begin in body and end in body:
-        body = body[:body.index(begin)] + block + body[body.index(end) + len(end):]
-    else:
-        body = body.rstrip("\n") + "\n\n" + block + "\n"
-    path.write_text(body)
+    _write_block(begin, end, f"{begin}\n{text}\n{end}", REPO / "benchmarks" / "RESULTS.md")
 
 
 def main() -> None:

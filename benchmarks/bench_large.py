@@ -50,6 +50,8 @@ import threading
 import time
 from pathlib import Path
 
+from results_md import write_section as _write_block
+
 REPO = Path(__file__).resolve().parents[1]
 EXTERNAL = REPO.parent / "shared" / "benchmarks" / "external"
 MODELS = REPO / "benchmarks" / "models"
@@ -466,13 +468,7 @@ def section(body: str, T: float, repeat: int, storm: bool, remarks=(),
 
 def write_section(text: str, method: str = "paper") -> None:
     begin, end = markers(method)
-    old = RESULTS.read_text() if RESULTS.exists() else "# Benchmark results\n"
-    if begin in old and end in old:
-        a, b = old.index(begin), old.index(end) + len(end)
-        new = old[:a] + text + old[b:]
-    else:
-        new = old.rstrip("\n") + "\n\n" + text + "\n"
-    RESULTS.write_text(new)
+    _write_block(begin, end, text, RESULTS)
 
 
 # --------------------------------------------------------------------------- main

@@ -31,6 +31,8 @@ import time
 from fractions import Fraction
 from pathlib import Path
 
+from results_md import write_section as _write_block
+
 REPO = Path(__file__).resolve().parents[1]
 RESULTS = REPO / "benchmarks" / "RESULTS.md"
 BEGIN, END = "<!-- solve:begin -->", "<!-- solve:end -->"
@@ -166,17 +168,8 @@ def section(rows, repeat: int, engine: str = "fast") -> str:
 
 
 def write(text: str) -> None:
-    if RESULTS.exists():
-        old = RESULTS.read_text()
-    else:
-        old = "# Benchmark results\n\nEach section is written by its script in `benchmarks/`.\n"
-    if BEGIN in old and END in old:
-        pre, rest = old.split(BEGIN, 1)
-        _, post = rest.split(END, 1)
-        new = pre + text + post
-    else:
-        new = old.rstrip("\n") + "\n\n" + text + "\n"
-    RESULTS.write_text(new)
+    _write_block(BEGIN, END, text, RESULTS)
+
 
 
 def main(argv=None) -> int:

@@ -26,6 +26,8 @@ import tempfile
 import time
 from pathlib import Path
 
+from results_md import write_section as _write_block
+
 REPO = Path(__file__).resolve().parents[1]
 EXTERNAL = REPO.parent / "shared" / "benchmarks" / "external"
 ROCKS = {"RockSample[4,4]": "RockSample_4_4.pomdp", "RockSample[5,5]": "RockSample_5_5.pomdp",
@@ -231,15 +233,7 @@ def render(rows, args) -> str:
 
 
 def write_section(section: str) -> None:
-    path = REPO / "benchmarks" / "RESULTS.md"
-    text = path.read_text() if path.exists() else "# Benchmark results\n\n"
-    if BEGIN in text and END in text:
-        pre, rest = text.split(BEGIN, 1)
-        _, post = rest.split(END, 1)
-        text = pre + section + post
-    else:
-        text = text.rstrip("\n") + "\n\n" + section + "\n"
-    path.write_text(text)
+    _write_block(BEGIN, END, section, REPO / "benchmarks" / "RESULTS.md")
 
 
 if __name__ == "__main__":
