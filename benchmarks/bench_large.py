@@ -48,6 +48,7 @@ import sys
 import tempfile
 import threading
 import time
+from fractions import Fraction
 from pathlib import Path
 
 from results_md import write_section as _write_block
@@ -164,8 +165,11 @@ def worker_ours(name: str, budget: float, engine: str = "bdd", method: str = "pa
              upper=float(get("upper_exact", "upper")), upper_paper=_f(get("upper_paper")),
              alpha=_f(get("alpha")), beliefs=get("beliefs", "points"), seconds=step.seconds)
 
-    res = api.solve(model, method=method, time_limit=budget, progress=progress,
-                    engine=engine)
+    # bounds: a small ε so that the search uses the whole (equal) time, as Storm does;
+    # with ε = 0.1 it would stop at a 10 % gap and leave time unused
+    eps = Fraction(1, 1000) if method == "bounds" else Fraction(1, 10)
+    res = api.solve(model, method=method, epsilon=eps, time_limit=budget,
+                    progress=progress, engine=engine)
     emit(stage="done", lower=float(res.lower), upper=float(res.upper), k=res.k,
          reason=res.reason, certified=bool(res.certified), seconds=res.seconds,
          seconds_win=res.seconds_win, seconds_chain=res.seconds_chain,
