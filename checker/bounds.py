@@ -286,12 +286,17 @@ class BoundsMixin:
         the actions enabled in all of V minus those with a successor support that contains
         a proven-losing listed support. Then A(V) ⊆ A(V') whenever V' ⊆ V: successor
         supports grow with V, and a superset of a losing support is losing.
+        On a state-level Win (``state_win``, Win ⊆ {U ⊆ W} by ``state_win-losing``):
+        A(V) = {a enabled in V | post(V, a) ⊆ W} for V ⊆ W, ∅ otherwise
+        (``StateWinMixin.sw_allow``); it contains Allow(V) and shrinks as V grows as well.
         """
         sup = frozenset(w)
         u = self.sid.get(sup)
         if u is not None:
             return self.allow.get(u, ())
         got = self.acts_of.get(sup)
+        if got is None and "state_win" in self.cert:  # Win = {U ⊆ W} (checker/statewin.py)
+            got = self.acts_of[sup] = self.sw_allow(sup)
         if got is None:
             en = set.intersection(*(set(self.enabled[s]) for s in sup))
             got = tuple(a for a in sorted(en) if not any(
@@ -335,14 +340,18 @@ class BoundsMixin:
         corners: every belief b reachable under an almost-sure strategy has a listed winning
         support, and the concave hull L at b only uses points and corners e_s with supports
         inside supp b, so only these corners matter (DESIGN §6, "lower bound = a
-        sub-solution").
+        sub-solution"). On a state-level Win every state of W \\ T is checked: each {s} ⊆ W
+        is winning (checker/statewin.py).
         """
         self._read_subsolution()
         for s, k in self.cint_c.items():
             if s in self.target and k != 0:
                 raise Failed(f"corner of target state ({self.sname(s)}) is "
                              f"{Fraction(k, self.cm)}, not 0")
-        states = sorted({s for u, sts in enumerate(self.sup) if self.win[u] for s in sts})
+        if "state_win" in self.cert:  # every {s} ⊆ W is winning (checker/statewin.py)
+            states = sorted(self.sw_w)
+        else:
+            states = sorted({s for u, sts in enumerate(self.sup) if self.win[u] for s in sts})
         for s in states:
             if s in self.target:
                 continue

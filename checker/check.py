@@ -193,10 +193,12 @@ class _PaperChecker(StateWinMixin):
             names += ["fsc-actions", "fsc-inductive", "fsc-reaches-target"] * fsc
             names += ["upper_dag"] * dag + ["fsc-upper"] * fsc + ["bounds", "criterion"]
         if "state_win" in cert:  # Win decided on states, no support graph (checker/statewin.py)
-            names = names[:5] + STATEWIN_NAMES + ["almost_sure"]
-            if cert["kind"] != "winning":
-                self.report.error = "state_win evidence is only defined for winning certificates"
-                return self._finish(names, 0)
+            # A bounds certificate keeps its sub-solution and FSC obligations (the schema
+            # rules out chain and DAGs, which name supports): checker/bounds.py takes A(V)
+            # from W (``_acts``), the FSC needs no supports at all.
+            extra = [n for n in names[10:] if n not in
+                     ("chain", "lower_dag", "strategy_allowed", "upper_dag")]
+            names = names[:5] + STATEWIN_NAMES + ["almost_sure"] + extra
         failed = False
         for name in names:
             if failed:

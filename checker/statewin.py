@@ -63,6 +63,7 @@ class StateWinMixin:
         if missing:
             raise Failed(f"state ({self.sname(missing[0])}) is neither winning nor removed")
         self.sw_w = frozenset(self.sw_mdp)
+        self.sw_safe_of: dict[tuple[int, int], bool] = {}
         big = max(self.sw_round.values(), default=0) + 1
         level = {s: self.sw_round.get(s, big) for s in range(p.n_states)}
         for s, i in self.sw_round.items():
@@ -117,6 +118,7 @@ class StateWinMixin:
     def ob_state_win_supports(self):
         """Listed supports: winning iff ⊆ W; Allow(U) = {a | post(U, a) ⊆ W} ≠ ∅."""
         p, w = self.problem, self.sw_w
+        self.allow: dict[int, tuple[int, ...]] = {}  # (bounds obligations read it)
         for u, entry in enumerate(self.cert["supports"]):
             sts = self.sup[u]
             if entry["win"] != (sts <= w):
@@ -130,3 +132,21 @@ class StateWinMixin:
             if got != want or len(got) != len(entry["allow"]) or not got:
                 raise Failed(f"{self.uname(u)}: Allow is {sorted(self._an(want))}, "
                              f"certificate says {sorted(entry['allow'])}")
+            self.allow[u] = tuple(sorted(got))
+
+    def sw_safe(self, s: int, a: int) -> bool:
+        """Whether post(s, a) ⊆ W (cached; W from ``state_win-losing``)."""
+        key = (s, a)
+        got = self.sw_safe_of.get(key)
+        if got is None:
+            got = self.sw_safe_of[key] = all(t in self.sw_w for t in self._post(s, a))
+        return got
+
+    def sw_allow(self, sup: frozenset) -> tuple[int, ...]:
+        """A(V) of the sub-solution check on a state-level Win (docs/certificate.md):
+        {a enabled in V | post(V, a) ⊆ W} for V ⊆ W, else ∅ (V holds a removed state, so
+        it is losing: ``state_win-losing``)."""
+        if not sup <= self.sw_w:
+            return ()
+        en = set.intersection(*(set(self.enabled[s]) for s in sup))
+        return tuple(a for a in sorted(en) if all(self.sw_safe(s, a) for s in sup))

@@ -49,7 +49,16 @@ def _updates(problem, win, u: frozenset, a: int) -> dict[int, frozenset]:
 
 
 def pair_ranks(problem, win) -> dict[Pair, int]:
-    """Return BFS distances to T on the pair graph of σ_allow (moves of Allow(U) only)."""
+    """Return ranks of the pairs of σ_allow's chain: 0 on T, else some allowed move lowers it.
+
+    The solver's own ``win.pair_rank`` (the μR layers of the fixpoint) is taken when it
+    covers every winning pair and passes that local test (one decreasing move per pair,
+    found by an early-exit scan: the checker's ``winning`` obligation); otherwise BFS
+    distances on the pair graph (moves of Allow(U) only), built in full.
+    """
+    got = getattr(win, "pair_rank", None)
+    if got and _ranks_decrease(problem, win, got):
+        return got
     pred: dict[Pair, list[Pair]] = {}
     start = []
     for u in win.win:
@@ -66,6 +75,32 @@ def pair_ranks(problem, win) -> dict[Pair, int]:
     return _bfs(start, pred)
 
 
+def _ranks_decrease(problem, win, rank: dict) -> bool:
+    """Whether ``rank`` is 0 exactly on target pairs and every other winning pair (s, U)
+    has a ∈ Allow(U), t ∈ post(s, a) with a smaller rank at (t, Update(U, O(t), a))."""
+    target, obs, succ = problem.target, problem.obs, problem.succ
+    for u in win.win:
+        if u not in win.succ:
+            continue
+        upd: dict = {}
+        acts = win.allow.get(u, ())
+        for s in u:
+            r = rank.get((s, u))
+            if r is None or (s in target) != (r == 0):
+                return False
+            if r == 0:
+                continue
+            for a in acts:
+                m = upd.get(a)
+                if m is None:
+                    m = upd[a] = _updates(problem, win, u, a)
+                if any(rank.get((t, m[obs[t]]), r) < r for t, _ in succ[s][a]):
+                    break
+            else:
+                return False
+    return True
+
+
 def _bfs(start, pred) -> dict:
     dist = {p: 0 for p in start}
     todo = deque(start)
@@ -79,8 +114,16 @@ def _bfs(start, pred) -> dict:
 
 
 def removal_rounds(problem, win) -> dict[frozenset, tuple[int, set[int]]]:
-    """Return {U: (round, trapped states)} for the supports the fixpoint removes."""
-    alive = set(win.supports)
+    """Return {U: (round, trapped states)} for the supports the fixpoint removes.
+
+    Round i keeps W_i = Win ∪ (losing supports not yet removed) and removes the supports
+    with a pair that cannot reach T using Allow_{W_i} within W_i. Pairs of Win always can
+    (Allow_Win ⊆ Allow_{W_i}; the pair ranks lead them to T), so the backward search runs
+    on the pairs of the losing supports only, with every move into Win as a start.
+    """
+    target, obs, psucc = problem.target, problem.obs, problem.succ
+    won = set(win.win)
+    alive = {u for u in win.supports if u not in won}
     out: dict[frozenset, tuple[int, set[int]]] = {}
     rnd = 0
     while True:
@@ -88,19 +131,23 @@ def removal_rounds(problem, win) -> dict[frozenset, tuple[int, set[int]]]:
         start, pairs = [], []
         for u in alive:
             for a, vs in win.succ.get(u, {}).items():
-                if not all(v in alive for v in vs):
+                if not all(v in alive or v in won for v in vs):
                     continue
-                upd = {problem.obs[next(iter(v))]: v for v in vs}
+                upd = {obs[next(iter(v))]: v for v in vs}
                 for s in u:
-                    if s in problem.target:
+                    if s in target:
                         continue
-                    for t, _ in problem.succ[s][a]:
-                        pred.setdefault((t, upd[problem.obs[t]]), []).append((s, u))
+                    for t, _ in psucc[s][a]:
+                        v = upd[obs[t]]
+                        if v in won:
+                            start.append((s, u))
+                        else:
+                            pred.setdefault((t, v), []).append((s, u))
             for s in u:
                 pairs.append((s, u))
-                if s in problem.target:
+                if s in target:
                     start.append((s, u))
-        reach = _bfs(start, pred)
+        reach = _bfs(list(dict.fromkeys(start)), pred)
         gone: dict[frozenset, set[int]] = {}
         for s, u in pairs:
             if (s, u) not in reach:
@@ -170,7 +217,8 @@ def build_certificate(problem, model_path, constants, result, epsilon=None, mode
     solve = hasattr(result, "iteration")
     win = result.win if solve else result
     if getattr(win, "state_level", False):  # Win = {U ⊆ W_MDP}: no support list
-        return state_win_certificate(problem, model_path, constants, win, solve)
+        return state_win_certificate(problem, model_path, constants, win,
+                                     result if solve else None, epsilon, mode)
     w = _Writer(problem, win)
     cert = _header(problem, model_path, constants, "bounds" if solve else "winning")
     cert["claim"] = {"almost_sure": bool(win.almost_sure)}
@@ -179,27 +227,24 @@ def build_certificate(problem, model_path, constants, result, epsilon=None, mode
     cert["supports"] = w.support_list()
     if not solve:
         return cert
-    eps = result.epsilon if epsilon is None else epsilon
-    eps = Fraction(str(eps)) if isinstance(eps, float) else Fraction(eps)
-    cert["epsilon"] = q(eps)
-    cert["mode"] = mode or result.mode
-    cert["claim"].update(lower=q(result.lower), upper=q(result.upper),
-                         certified=bool(result.certified))
+    _claim(cert, result, epsilon, mode)
     if not win.almost_sure:
         return cert
-    if result.chain is not None:
-        cert["chain"] = [[w.sid[u], w.cidx[s], q(v)] for (s, u), v in result.chain.value.items()]
     it = result.iteration
     sub, fsc = getattr(result, "subsolution", None), getattr(result, "fsc", None)
-    if it is not None and getattr(it, "dag", None) is not None:
+    paper = sub is None and fsc is None
+    # The closure stage's DAGs go in only where the sub-solution / FSC does not prove the
+    # claimed bound by itself (the checker wants the claim to be the best bound of the
+    # evidence given, and a DAG can be megabytes); the chain only serves upper_dag leaves.
+    need_lo, need_up = _needs_dags(problem, result, sub, fsc)
+    if it is not None and getattr(it, "dag", None) is not None and (need_lo or need_up):
         lo, up = _dags(w, it, result.chain.value)
-        if sub is None and fsc is None:
-            cert["lower_dag"], cert["upper_dag"] = lo, up
-        else:  # the checker wants the claim to be the best bound of the evidence given
-            if _root_value(problem, lo) <= result.lower or sub is None:
-                cert["lower_dag"] = lo
-            if _root_value(problem, up) >= result.upper or fsc is None:
-                cert["upper_dag"] = up
+        if need_lo:
+            cert["lower_dag"] = lo
+        if need_up:
+            cert["upper_dag"] = up
+    if result.chain is not None and (paper or "upper_dag" in cert):
+        cert["chain"] = [[w.sid[u], w.cidx[s], q(v)] for (s, u), v in result.chain.value.items()]
     if sub is not None:
         cert["subsolution"] = subsolution_block(problem, sub)
     if fsc is not None:
@@ -207,20 +252,51 @@ def build_certificate(problem, model_path, constants, result, epsilon=None, mode
     return cert
 
 
-def state_win_certificate(problem, model_path, constants, win, solve=False) -> dict:
-    """Return a winning certificate whose Win rests on the ``state_win`` block.
+def _needs_dags(problem, result, sub, fsc) -> tuple[bool, bool]:
+    """Return whether the claimed lower / upper bound needs more evidence than the
+    sub-solution (Σ_z P(z)·L_saw(b_z)) / the FSC (Σ_z P(z)·Σ_s b_z(s)·x(n_z, s)) give."""
+    lo = sub is None or sum((pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs),
+                            Fraction(0)) < result.lower
+    up = result.upper != float("inf") and (fsc is None or fsc.upper(problem) > result.upper)
+    return lo, up
+
+
+def _claim(cert: dict, result, epsilon, mode) -> None:
+    """Add ε, the mode and the claimed bounds of a SolveResult to ``cert``."""
+    eps = result.epsilon if epsilon is None else epsilon
+    eps = Fraction(str(eps)) if isinstance(eps, float) else Fraction(eps)
+    cert["epsilon"] = q(eps)
+    cert["mode"] = mode or result.mode
+    cert["claim"].update(lower=q(result.lower), upper=q(result.upper),
+                         certified=bool(result.certified))
+
+
+def state_win_certificate(problem, model_path, constants, win, result=None, epsilon=None,
+                          mode=None) -> dict:
+    """Return a certificate whose Win rests on the ``state_win`` block.
 
     Lists every state, the initial supports only, and ``state_win`` (W_MDP with MDP and
     τ-ranks, removal rounds of the other states, A(z) by a representative state), which
-    ``checker/statewin.py`` replays (see ``symbolic/statewin.py`` for the math).
+    ``checker/statewin.py`` replays (see ``symbolic/statewin.py`` for the math). With a
+    SolveResult of ``--method bounds`` (``result``) it is a bounds certificate carrying the
+    ``subsolution`` and ``fsc`` evidence: their checks need Allow only through A(V), which
+    the checker derives from W (docs/certificate.md, *State-level Win*). The paper's
+    evidence (σ_allow chain, belief DAGs) names supports and cannot be written here.
     """
-    if solve:
+    solve = result is not None
+    sub = getattr(result, "subsolution", None)
+    if solve and win.almost_sure and (sub is None or any(_needs_dags(
+            problem, result, sub, getattr(result, "fsc", None)))):
         raise ModelError("cannot write a bounds certificate: Win was decided by the "
-                         "state-level rule (symbolic/statewin.py) and the belief supports "
-                         "were not enumerated; `surecost winning --cert` can certify Win")
+                         "state-level rule (symbolic/statewin.py), the belief supports were "
+                         "not enumerated, and only the evidence of `--method bounds` "
+                         "(sub-solution, FSC) can go with it; use `solve --method bounds` "
+                         "or `surecost winning --cert` to certify Win")
     n = problem.n_states
-    cert = _header(problem, model_path, constants, "winning")
+    cert = _header(problem, model_path, constants, "bounds" if solve else "winning")
     cert["claim"] = {"almost_sure": bool(win.almost_sure)}
+    if solve:
+        _claim(cert, result, epsilon, mode)
     cert["states"] = [problem.state_name(s) for s in range(n)]
     cert["initial"] = [win.supports.index(u) for u in win.initial]
     ev = win.evidence()
@@ -245,6 +321,10 @@ def state_win_certificate(problem, model_path, constants, win, solve=False) -> d
         "actions": [[rep[z], [problem.actions[a] for a in acts]]
                     for z, acts in ev["actions"].items() if z in rep],
     }
+    if solve and win.almost_sure:
+        cert["subsolution"] = subsolution_block(problem, result.subsolution)
+        if getattr(result, "fsc", None) is not None:
+            cert["fsc"] = fsc_block(problem, result.fsc)
     return cert
 
 

@@ -203,9 +203,13 @@ def test_exact_evidence_verifies(name):
         assert status(rep)[ob] == "ok", ob
 
 
-def test_with_paper_dags_the_best_bound_is_claimed():
+def test_dags_are_dropped_where_the_fsc_and_subsolution_prove_the_claim():
+    """The closure stage's DAGs (and the σ_allow chain their leaves use) are left out when
+    the sub-solution and the FSC already give the claimed bounds: the claim is still the
+    best bound of the evidence given."""
     cert, problem = bounds_cert("robot_ran", keep_dags=True)
-    assert "lower_dag" in cert and "fsc" in cert
+    assert "fsc" in cert and "subsolution" in cert
+    assert not {"lower_dag", "upper_dag", "chain"} & set(cert), sorted(cert)
     assert recheck(cert, "robot_ran", problem).verdict == VERIFIED
     bad = copy.deepcopy(cert)
     bad["claim"]["lower"] = "7"  # true but weaker than the evidence: not the claim it proves
@@ -611,5 +615,12 @@ def test_upper_from_the_paper_dag_next_to_a_subsolution():
                              mode=res.mode, certified=True)
     cert = json.loads(json.dumps(build_certificate(p, _path("rounds_half"), {}, result)))
     assert "upper_dag" in cert and "lower_dag" not in cert and "fsc" not in cert
+    assert "chain" in cert  # σ_allow's values at the upper_dag's leaves
+    rep = recheck(cert, "rounds_half", p)
+    assert rep.verdict == VERIFIED, rep.lines()
+    # claiming the DAG's lower bound, above the rounded sub-solution's: lower_dag goes in
+    result.lower = it.lower
+    cert = json.loads(json.dumps(build_certificate(p, _path("rounds_half"), {}, result)))
+    assert "lower_dag" in cert and "upper_dag" in cert
     rep = recheck(cert, "rounds_half", p)
     assert rep.verdict == VERIFIED, rep.lines()

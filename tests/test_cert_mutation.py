@@ -58,10 +58,10 @@ def _gap_ratio(c):
     return hi - lo, lo
 
 
-def mutate(c, model: bytes, rng: random.Random, actions: list[str]):
+def mutate(c, model: bytes, rng: random.Random, actions: list[str], ops=None):
     """Return (operator, certificate, model bytes) of one mutant, or None if n/a."""
     c = copy.deepcopy(c)
-    op = rng.choice(OPS)
+    op = rng.choice(ops or OPS)
     sups = c["supports"]
     wins = [s for s in sups if s["win"]]
     loses = [s for s in sups if not s["win"]]
@@ -424,4 +424,93 @@ def test_bounds_mutants_are_all_killed():
     assert all(per_op[op] for op in BOUNDS_OPS + WITNESS_OPS), [
         op for op in BOUNDS_OPS + WITNESS_OPS if not per_op[op]]
     print(f"\nbounds mutants: {total}, none VERIFIED; per operator: "
+          f"{dict(sorted(per_op.items()))}")
+
+
+# -- bounds certificates on a state-level Win (tests/test_cert_statewin.py) ----------------
+# The `state_win` block next to `subsolution`/`fsc`: the new obligations are the state_win
+# ones, the corners of W outside the listed supports, and the schema's rule that no chain or
+# DAG goes with `state_win`. The old operators that stay meaningful there (the listed
+# supports are the initial ones only, and their ranks are informative) and the sub-solution
+# and FSC operators are applied as well. RockSample[4,4] is the model of the issue.
+STATEWIN_BASES = [("fig3", 16), ("robot_ran", 16), ("hidden_target", 16), ("rs44", 8)]
+STATEWIN_OPS = ["sw_corner_high", "sw_removed", "sw_rank", "sw_actions", "sw_paper_block",
+                "sw_drop_block"]
+SAFE_OLD_OPS = ["rational", "epsilon", "mode", "allow", "flag", "state_name", "model_char",
+                "malformed", "drop_support"]
+
+
+def mutate_statewin(c, problem, rng: random.Random):
+    """Return (operator, certificate) of one mutant of the state-level parts, or None."""
+    c = copy.deepcopy(c)
+    op = rng.choice(STATEWIN_OPS)
+    blk = c["state_win"]
+    listed = {j for u in c["supports"] for j in u["states"]}
+    inner = [j for j, _, tau in blk["winning"] if tau > 0]  # W minus T
+    if op == "sw_corner_high":  # a corner of W far above its backup, off the listed supports
+        spots = [j for j in inner if j not in listed] or inner
+        if not spots or "subsolution" not in c:
+            return None
+        c["subsolution"]["corners"][c["states"][rng.choice(spots)]] = "1000000"
+    elif op == "sw_removed":  # a state of W claimed removed in round 0
+        i = rng.randrange(len(blk["winning"]))
+        j = blk["winning"].pop(i)[0]
+        blk["removed"].append([j, 0])
+    elif op == "sw_rank":  # a non-target state with τ-rank or MDP rank 0
+        rows = [r for r in blk["winning"] if r[2] > 0]
+        if not rows:
+            return None
+        rng.choice(rows)[rng.choice((1, 2))] = 0
+    elif op == "sw_actions":  # A(z) emptied for one observation
+        rng.choice(blk["actions"])[1] = []
+    elif op == "sw_paper_block":  # the paper's evidence next to state_win: schema error
+        if rng.random() < 0.5:
+            c["chain"] = []
+        else:
+            c["lower_dag"] = {"horizon": None, "roots": [0],
+                              "nodes": [{"belief": [[0, 1]], "value": "0"}]}
+    else:  # sw_drop_block: without state_win the listed supports are not all reachable ones
+        del c["state_win"]
+    return op, c
+
+
+def test_state_win_bounds_mutants_are_all_killed():
+    from test_cert_statewin import recheck as sw_recheck
+    from test_cert_statewin import statewin_bounds_cert
+
+    rng = random.Random(20261215)
+    total, per_op = 0, Counter()
+    for base, per in STATEWIN_BASES:
+        cert, problem, _, path = statewin_bounds_cert(base)
+        model = path.read_bytes()
+        actions = [a for a in problem.actions if a] or ["zz"]
+        assert sw_recheck(cert, problem, path).verdict == "VERIFIED", base
+        certified = cert["claim"]["certified"]
+        made = 0
+        while made < per:
+            r = rng.random()
+            if r < 0.5:
+                m = mutate_statewin(cert, problem, rng)
+                m = m and (m[0], m[1], model)
+            elif r < 0.75:
+                m = mutate_bounds(cert, problem, rng,
+                                  [o for o in BOUNDS_OPS if o not in ("leaves", "continue")])
+                m = m and (m[0], m[1], model)
+            else:
+                ops = [o for o in SAFE_OLD_OPS if certified or o != "epsilon"]
+                m = mutate(cert, model, rng, actions + ["zz"], ops)
+            if m is None:
+                continue
+            op, mc, mb = m
+            rep = sw_recheck(mc, problem, path, mb)
+            assert rep.verdict in (NOT_VERIFIED, UNKNOWN), (base, op, rep.lines())
+            assert not any("malformed evidence" in why for _, _, why in rep.obligations), (
+                base, op, rep.lines())
+            if rep.verdict == UNKNOWN:
+                assert rep.error.startswith("schema:"), (base, op, rep.error)
+            per_op[op] += 1
+            made += 1
+            total += 1
+    assert all(per_op[op] for op in STATEWIN_OPS), [op for op in STATEWIN_OPS if not per_op[op]]
+    print(f"\nstate-level bounds mutants: {total}, none VERIFIED; per operator: "
           f"{dict(sorted(per_op.items()))}")

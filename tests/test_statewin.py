@@ -344,8 +344,10 @@ def test_winning_cli_takes_the_rule_and_writes_a_checkable_certificate(
     data.update(kind="bounds", epsilon="0", mode="add")
     data["claim"].update(lower="1", upper="1", certified=True)
     cert.write_text(json.dumps(data))
-    rep = check_files(model, cert)
-    assert rep.verdict == "UNKNOWN" and "only defined for winning" in rep.error
+    rep = check_files(model, cert)  # a bounds claim on state_win needs its own evidence
+    assert rep.verdict == "NOT VERIFIED", rep.lines()
+    assert [(n, why) for n, st, why in rep.obligations if st == "FAILED"] == [
+        ("bounds", "no evidence for the lower bound")]
 
 
 def test_chain_respects_a_deadline():
