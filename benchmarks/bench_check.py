@@ -2,6 +2,8 @@
 
     /tmp/venv/bin/python benchmarks/bench_check.py [--runs 3] [--cli-runs 3] [--no-write]
                                                    [--no-bounds]
+    /tmp/venv/bin/python benchmarks/bench_check.py --bounds-rows [--long-limit 60]
+                                                   [--only rs44,hallway] [--no-write]
 
 Two tables: the paper's method (``solve`` default) and ``solve --method bounds`` (FSC and
 sub-solution certificates; one solve run each, as several are time-limited). For each case: ``solve`` = load the model + ``surecost.solve`` (what ``solve --cert``
@@ -13,6 +15,10 @@ steps end to end as the user runs them, ``surecost solve MODEL … --cert C`` an
 ``surecost check MODEL C`` as subprocesses (interpreter start-up, imports, reading the
 files; median of ``--cli-runs`` runs, wall and CPU of the child). Writes the section ``check``
 of benchmarks/RESULTS.md.
+
+``--bounds-rows``: one table only, every row of ``bench_bounds.py`` (its ε and limit; the
+long rows at ``--long-limit``): solve, write the certificate, check it — verdict, write
+and check time, size (section ``check-rows``).
 """
 
 from __future__ import annotations
@@ -26,6 +32,7 @@ import subprocess
 import sys
 import tempfile
 import time
+from fractions import Fraction
 from pathlib import Path
 
 from results_md import write_section as _write_block
@@ -332,13 +339,136 @@ def write_section(text: str) -> None:
     _write_block(begin, end, f"{begin}\n{text}\n{end}", REPO / "benchmarks" / "RESULTS.md")
 
 
+# -- mode --bounds-rows: every row of bench_bounds.py, solve --cert then check ------------
+
+ROWS_BEGIN, ROWS_END = "<!-- check-rows:begin -->", "<!-- check-rows:end -->"
+
+
+def _row_model(spec, tmp: Path) -> tuple[Path, str | None]:
+    """Return (model file, constants) of a bench_bounds row as the CLI would take them."""
+    kind = spec[0]
+    if kind == "prism":
+        return REPO / spec[1], None
+    if kind == "cassandra":
+        return EXT / spec[1], f"target={spec[2]}"
+    if kind == "teach":  # the generated PRISM file, kept for the checker
+        from surecost.teach import lower_bound
+
+        path = tmp / f"f{spec[1]}.prism"
+        path.write_text(lower_bound(spec[1], path.name))
+        return path, None
+    raise ValueError(kind)
+
+
+def bounds_rows(long_limit: float, keys=None, json_out=None) -> list[dict]:
+    """Per bench_bounds row: ``api.solve(method="bounds")`` at the row's ε and limit (long
+    rows: ``long_limit``), ``write_certificate`` and ``check_files`` on it, each timed
+    (wall and CPU of this process; one run each)."""
+    from fractions import Fraction
+
+    from bench_bounds import ROWS as BROWS
+
+    from surecost import api
+    from surecost.checker.check import check_files
+    from surecost.grammar import load_model
+    from surecost.symbolic.certificate import write_certificate
+
+    tmp = Path(tempfile.mkdtemp(prefix="bench-check-rows-"))
+    out = []
+    for key, label, spec, prop, eps, limit, long in BROWS:
+        if keys is not None and key not in keys:
+            continue
+        if long:
+            limit = long_limit
+        path, consts = _row_model(spec, tmp)
+        if not path.exists():
+            continue
+        _load()
+        w0, c0 = time.perf_counter(), time.process_time()
+        res = api.solve(load_model(path, consts), prop, epsilon=Fraction(eps), mode="mult",
+                        method="bounds", time_limit=limit)
+        w1, c1 = time.perf_counter(), time.process_time()
+        cert = tmp / f"{key}.cert"
+        r = dict(key=key, label=label, states=res.problem.n_states, limit=limit, epsilon=eps,
+                 state_level=bool(getattr(res.win, "state_level", False)),
+                 lower=str(res.lower), upper=str(res.upper), certified=bool(res.certified),
+                 solve=w1 - w0, solve_cpu=c1 - c0)
+        try:
+            c = write_certificate(cert, res.problem, path, consts, res)
+        except Exception as e:  # noqa: BLE001  (reported in the table, not hidden)
+            r.update(error=f"{type(e).__name__}: {e}")
+            out.append(r)
+            print(json.dumps(r), flush=True)
+            continue
+        w2, c2 = time.perf_counter(), time.process_time()
+        rep = check_files(path, cert, consts)
+        w3, c3 = time.perf_counter(), time.process_time()
+        r.update(write=w2 - w1, write_cpu=c2 - c1, check=w3 - w2, check_cpu=c3 - c2,
+                 verdict=rep.verdict, kb=cert.stat().st_size / 1024,
+                 blocks=sorted(k for k in c if k in ("state_win", "chain", "lower_dag",
+                                                       "upper_dag", "subsolution", "fsc")))
+        if rep.verdict != "VERIFIED":
+            r["failed"] = [f"{n}: {why}" for n, st, why in rep.obligations if st == "FAILED"]
+        out.append(r)
+        print(json.dumps(r), flush=True)
+        if json_out:
+            with open(json_out, "a") as f:
+                f.write(json.dumps(r) + "\n")
+        cert.unlink()
+    return out
+
+
+def rows_table(rows: list[dict], long_limit: float) -> str:
+    load = f"; 1-minute load average {min(LOAD):.1f}–{max(LOAD):.1f}" if LOAD else ""
+    head = ["## Certificates of every `bench_bounds.py` row (`bench_check.py --bounds-rows`)",
+            "",
+            "`api.solve(..., method=\"bounds\")` at the row's ε (mode mult) and time limit "
+            f"(the long rows at {long_limit:g} s instead of 600 s), then `write_certificate` "
+            "(what `solve --cert` adds) and `check_files` (`surecost check` in-process: "
+            "read, schema, rebuild, every obligation) on it; one run each, wall s (CPU s in "
+            f"parentheses){load}. *Win*: `state` where Win came from the state-level rule "
+            "(`state_win` block, docs/certificate.md), else the listed supports. *blocks*: "
+            "the evidence written.", "",
+            "| model | states | limit s | Win | [lower, upper] | ε met | solve s | write s | "
+            "check s | cert KiB | blocks | verdict |", "|" + "---|" * 12]
+    for r in rows:
+        lo, hi = (float("inf") if x == "inf" else Fraction(x) for x in (r["lower"], r["upper"]))
+        cells = (f"| {r['label']} | {r['states']} | {r['limit']:g} | "
+                 f"{'state' if r['state_level'] else 'supports'} | "
+                 f"[{_fmt(lo)}, {_fmt(hi)}] | {'yes' if r['certified'] else 'no'} | "
+                 f"{r['solve']:.1f} ({r['solve_cpu']:.1f}) | ")
+        if "error" in r:
+            head.append(cells + f"— | — | — | — | not written: {r['error'][:80]} |")
+            continue
+        head.append(cells + f"{r['write']:.2f} ({r['write_cpu']:.2f}) | {r['check']:.2f} "
+                    f"({r['check_cpu']:.2f}) | {r['kb']:.0f} | {', '.join(r['blocks'])} | "
+                    f"{r['verdict']} |")
+    ok = sum(r.get("verdict") == "VERIFIED" for r in rows)
+    head += ["", f"**{ok} of {len(rows)}** rows get a certificate that checks VERIFIED."]
+    return "\n".join(head)
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--runs", type=int, default=3, help="in-process runs per case")
     ap.add_argument("--cli-runs", type=int, default=3, help="CLI subprocess runs per case")
     ap.add_argument("--no-write", action="store_true")
     ap.add_argument("--no-bounds", action="store_true")
+    ap.add_argument("--bounds-rows", action="store_true",
+                    help="only: certificates of every bench_bounds.py row (own section)")
+    ap.add_argument("--long-limit", type=float, default=60,
+                    help="time limit (s) of bench_bounds' long rows in --bounds-rows (60)")
+    ap.add_argument("--only", default=None, help="--bounds-rows: comma-separated row keys")
+    ap.add_argument("--json", default=None, help="--bounds-rows: append rows as JSON lines")
     args = ap.parse_args()
+    if args.bounds_rows:
+        keys = set(args.only.split(",")) if args.only else None
+        text = rows_table(bounds_rows(args.long_limit, keys, args.json), args.long_limit)
+        print(text)
+        if not args.no_write:
+            _write_block(ROWS_BEGIN, ROWS_END, f"{ROWS_BEGIN}\n{text}\n{ROWS_END}",
+                         REPO / "benchmarks" / "RESULTS.md")
+        return
     rows = bench(args.runs, cli_runs=args.cli_runs)
     text = table(rows, args.runs, args.cli_runs)
     if not args.no_bounds:

@@ -29,6 +29,13 @@ Obligations (integers and sets only, no search):
   one lists Allow(U) = {a | post(U,a) ⊆ W}: a successor support is winning iff it is ⊆ W,
   and all of them are iff post(U,a) ⊆ W (definition of Allow, paper §4.2).
 
+In a ``bounds`` certificate the block goes with ``subsolution``/``fsc`` only. The
+sub-solution checks (``checker/bounds.py``) then take A(V) = {a enabled in V | post(V, a)
+⊆ W} for V ⊆ W and ∅ otherwise (``sw_allow``): it contains Allow(V) because Win ⊆ {U ⊆ W}
+(first obligation: a successor support of an allowed action is winning, so inside W), and
+it shrinks as V grows — the two properties the sub-solution argument needs
+(docs/certificate.md, *State-level Win*).
+
 Reference: paper §4.2 (Win, Allow); solver side ``symbolic/statewin.py``.
 """
 

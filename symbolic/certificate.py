@@ -3,8 +3,9 @@
 The format is documented in ``docs/certificate.md`` and fixed by
 ``checker/schema.json``; ``surecost check`` verifies it without trusting anything here.
 This module only *collects* evidence the solver already has (Win, Allow, the σ_allow
-chain values, the finite-horizon belief DAG and the strategy) and computes the cheap
-parts the solver does not keep:
+chain values, the finite-horizon belief DAG and the strategy; the FSC and sub-solution of
+``--method bounds``; on a state-level Win the ``state_win`` block instead of the support
+list) and computes the cheap parts the solver does not keep:
 
 * ranks of pairs (s, U) on the chain of σ_allow (backward BFS from the target pairs);
 * the removal rounds that show the other reachable supports losing: W_0 = all reachable
@@ -326,12 +327,6 @@ def state_win_certificate(problem, model_path, constants, win, result=None, epsi
         if getattr(result, "fsc", None) is not None:
             cert["fsc"] = fsc_block(problem, result.fsc)
     return cert
-
-
-def _root_value(problem, dag: dict) -> Fraction:
-    """Return Σ_z P(z)·V(root_z) of a written DAG."""
-    return sum((pz * Fraction(dag["nodes"][r]["value"])
-                for (pz, _), r in zip(problem.initial_beliefs, dag["roots"])), Fraction(0))
 
 
 def subsolution_block(problem, sub) -> dict:

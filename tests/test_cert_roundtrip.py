@@ -239,3 +239,27 @@ def test_write_replaces_atomically(tmp_path):
     write_certificate(path, problem, MODELS / "fig3.prism", None, solve_win(problem))
     assert json.loads(path.read_text())["kind"] == "winning"
     assert [p.name for p in tmp_path.iterdir()] == ["c.json"]
+
+
+@pytest.mark.parametrize("name", ["cheese_small", "rounds_half"])
+def test_writer_takes_the_solver_ranks_only_when_they_pass_the_local_test(name):
+    """``pair_ranks`` reuses ``win.pair_rank`` when every non-target pair has a decreasing
+    allowed move, and otherwise falls back to BFS distances; both certificates verify."""
+    import copy
+
+    from surecost.symbolic.certificate import _ranks_decrease, pair_ranks
+
+    path = model_path(name)
+    res = api.solve(load_model(path), UNIT)
+    win, p = res.win, res.problem
+    assert win.pair_rank and _ranks_decrease(p, win, win.pair_rank)
+    assert pair_ranks(p, win) is win.pair_rank
+    bad = copy.copy(win)
+    bad.pair_rank = {k: 1 + (v > 0) for k, v in win.pair_rank.items()}  # no way down, 0 ≠ T
+    assert not _ranks_decrease(p, bad, bad.pair_rank)
+    bfs = pair_ranks(p, bad)
+    assert bfs is not bad.pair_rank and _ranks_decrease(p, win, bfs)
+    for w in (win, bad):
+        res.win = w
+        cert = json.loads(json.dumps(build_certificate(p, path, {}, res)))
+        assert recheck(cert, name, p).verdict == VERIFIED

@@ -59,14 +59,23 @@ def recheck(cert, problem, path, model_bytes=None):
                  lambda consts: problem)
 
 
-def test_cli_rocksample_4_4_solve_bounds_cert_then_check(tmp_path, capsys):
+@pytest.fixture(scope="module")
+def rs44_cli(tmp_path_factory):
+    """``surecost solve rocksample_4_4.prism --method bounds --cert C`` (state-level rule)."""
     from surecost.cli import main
 
-    cert = tmp_path / "rs44.cert"
+    cert = tmp_path_factory.mktemp("rs44") / "rs44.cert"
     with _Forced():
         code = main(["solve", str(RS44), "--method", "bounds", "--time-limit", "20", "-q",
                      "--cert", str(cert)])
-    assert code == 0, capsys.readouterr()
+    return code, cert
+
+
+def test_cli_rocksample_4_4_solve_bounds_cert_then_check(rs44_cli, capsys):
+    from surecost.cli import main
+
+    code, cert = rs44_cli
+    assert code == 0
     data = json.loads(cert.read_text())
     assert data["kind"] == "bounds" and "state_win" in data
     assert {"subsolution", "fsc"} <= set(data) and not {"chain", "lower_dag", "upper_dag"} & set(data)
@@ -88,24 +97,30 @@ def test_small_state_level_bounds_certificates_verify(name):
     assert Fraction(cert["claim"]["upper"]) == res.upper
 
 
-def test_checker_allow_is_the_solvers_allow_on_the_supports_it_meets():
+def test_checker_allow_is_the_solvers_allow_on_the_supports_it_meets(rs44_cli):
     """A(V) of the checker (from the replayed W) = the solver's Allow(V) = {a | post ⊆ W}."""
     from surecost.checker.check import _bounds_checker
+    from surecost.grammar import make_problem
+    from surecost.grammar.properties import parse_property
+    from surecost.symbolic.statewin import state_win
 
-    cert, problem, res, path = statewin_bounds_cert("rs44")
-    ck = _bounds_checker()(cert, path.read_bytes(), lambda consts: problem, {})
+    _, path = rs44_cli
+    cert = json.loads(path.read_text())
+    problem = make_problem(load_model(RS44), parse_property(cert["property"]))
+    win = state_win(problem)
+    ck = _bounds_checker()(cert, RS44.read_bytes(), lambda consts: problem, {})
     assert ck.run().verdict == VERIFIED
     met = [frozenset(w) for w, _, _ in ck.points]  # point supports and their successors
     met += [frozenset(t for t, _ in kid) for kids in list(ck.updates.values())[:300]
             for kid in kids]
     assert len(set(met)) > 50
     for v in set(met):
-        if not v <= res.win.w_states:
+        if not v <= win.w_states:
             assert ck.sw_allow(v) == ()
             continue
-        assert ck.sw_allow(v) == tuple(res.win.allow[v]), sorted(v)
+        assert ck.sw_allow(v) == tuple(win.allow[v]), sorted(v)
         assert ck._acts(tuple(sorted((s, 1) for s in v)), {s: 1 for s in v}) == \
-            tuple(res.win.allow[v])
+            tuple(win.allow[v])
 
 
 def test_paper_method_on_a_state_level_win_is_refused():
