@@ -342,6 +342,11 @@ class BoundsMixin:
         inside supp b, so only these corners matter (DESIGN §6, "lower bound = a
         sub-solution"). On a state-level Win every state of W \\ T is checked: each {s} ⊆ W
         is winning (checker/statewin.py).
+
+        Each corner is first tried with Lc alone at the successors, D·L·corner[s] ≤
+        D·cm·C(s,a) + L·Σ_t P(s,a,t)·corner[t] (integers, cm the corners' denominator):
+        Lc ≤ L_saw, so passing that implies the check; only where it fails is the
+        sawtooth evaluated.
         """
         self._read_subsolution()
         for s, k in self.cint_c.items():
@@ -352,10 +357,16 @@ class BoundsMixin:
             states = sorted(self.sw_w)
         else:
             states = sorted({s for u, sts in enumerate(self.sup) if self.win[u] for s in sts})
+        ci, cm, D, L = self.cint_c, self.cm, self.D, self.L
         for s in states:
             if s in self.target:
                 continue
             key = ((s, 1),)
+            lhs = D * L * ci.get(s, 0)
+            if all(lhs <= D * cm * self.cint[s][a] + L * sum(pr * ci.get(t, 0)
+                                                            for t, pr in self.pint[s][a])
+                   for a in self._acts(key, {s: 1})):
+                continue  # passes with Lc ≤ L_saw at every successor
             rhs = self._backup(key, {s: 1})
             lhs = self.D * Fraction(self.cint_c.get(s, 0), self.cm)
             if rhs is not None and lhs > rhs:

@@ -624,3 +624,28 @@ def test_upper_from_the_paper_dag_next_to_a_subsolution():
     assert "lower_dag" in cert and "upper_dag" in cert
     rep = recheck(cert, "rounds_half", p)
     assert rep.verdict == VERIFIED, rep.lines()
+
+
+def test_corner_checked_with_the_sawtooth_where_the_corners_alone_do_not_pass():
+    """A corner equal to the exact value of its state passes only with the points at its
+    successors (the quick test with Lc alone fails there): the checker falls back to
+    L_saw, and one more 1/1000 fails."""
+    from surecost.checker.check import _bounds_checker
+
+    cert, problem = bounds_cert("cheese_small")
+    singles = [pt for pt in cert["subsolution"]["points"] if len(pt["belief"]) == 1]
+    assert singles
+    good = copy.deepcopy(cert)
+    for pt in singles:
+        good["subsolution"]["corners"][next(iter(pt["belief"]))] = pt["value"]
+    calls, phase = [], []
+    ck = _bounds_checker()(good, _path("cheese_small").read_bytes(), lambda c: problem, {})
+    backup, corners = ck._backup, ck.ob_subsolution_corners
+    ck._backup = lambda *a, **k: calls.append(phase == ["corners"]) or backup(*a, **k)
+    ck.ob_subsolution_corners = lambda: phase.append("corners") or corners() or phase.append(0)
+    assert ck.run().verdict == VERIFIED, ck.report.lines()
+    assert any(calls)  # some corner needed the sawtooth
+    bad = copy.deepcopy(good)
+    name = next(iter(singles[0]["belief"]))
+    bad["subsolution"]["corners"][name] = _bump(singles[0]["value"], Fraction(1, 1000))
+    assert failed(recheck(bad, "cheese_small", problem)) == "subsolution-corners"
