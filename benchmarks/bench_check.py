@@ -93,8 +93,8 @@ BOUNDS_CASES = [  # (label, path, constants, property, solve options): --method 
     ("grid4x3, ε = 0.02", REPO / "models/grid4x3.prism", "", UNIT, dict(B, epsilon=0.02)),
     ("Hallway (most likely obs.)", HALLWAY, "target=56..59,start=0..55,observations=most-likely",
      'Rmin=? [F "goal"]', B),
-    # Hallway (noisy) is left out: its search overshoots a 60 s limit by minutes (measured
-    # by hand in the table's note).
+    ("Hallway (noisy), 60 s", HALLWAY, "target=56..59,start=0..55", 'Rmin=? [F "goal"]',
+     dict(B, time_limit=60)),
     ("RockSample[4,4], 60 s", RS44, "", 'R{"cost"}min=? [F "goal"]', dict(B, time_limit=60)),
 ]
 
@@ -327,10 +327,10 @@ def bounds_table(rows) -> str:
             "one inequality per product pair) while the search that finds them runs trials, "
             "float backups and exact re-certification rounds; where the belief MDP is finite "
             "and small both are dominated by the front end and the exact closure, as in the "
-            "first table. Not in the table: Hallway (noisy) with `--time-limit 60` took 271 s "
-            "wall to stop (at [11.31, 1018.15], not certified) and its 3.2 MB certificate "
-            "checks VERIFIED in 6.8 s wall (CLI, including the Cassandra import; measured "
-            "before this table's run)."]
+            "first table. Hallway (noisy) had been left out as its CLI run overshot a 60 s "
+            "limit by minutes; part of that was writing the certificate (128 s in one run; "
+            "98 s wall, 47 s CPU on another run's result, where the writer now takes 1.3 s: "
+            "it had rebuilt the whole pair graph for the ranks and removal rounds)."]
     return "\n".join(out)
 
 
