@@ -99,22 +99,12 @@ class BoundsMixin:
         self.pbucket: dict[int, list[frozenset]] = {}  # least state -> those supports
         self.ptable: dict[frozenset, tuple] = {}  # support -> (cols, table, rf), lazily
         index = self.index
+        st, ns = self.st, len(self.st)
         for i, pt in enumerate(sub["points"]):
-            b = {}
-            for name, text in pt["belief"].items():
-                num, _, den = text.partition("/")  # the schema's rational: p or p/q, q > 0
-                num, den = int(num), int(den or 1)
-                if num <= 0:
-                    raise Failed(f"point #{i}: probability {text} of ({name}) is not positive")
-                s = index.get(name)
-                b[self._state(name, f"point #{i}") if s is None else s] = (num, den)
-            den = lcm(*(d for _, d in b.values()))
-            w = {s: k * (den // d) for s, (k, d) in b.items()}
-            if sum(w.values()) != den:
-                raise Failed(f"point #{i}: probabilities sum to "
-                             f"{Fraction(sum(w.values()), den)}, not 1")
-            g = gcd(*w.values())
-            w = {s: k // g for s, k in sorted(w.items())}
+            if isinstance(pt["belief"], list):  # canonical vector over the state table
+                w = self._vector(i, pt["belief"], st, ns)
+            else:
+                w = self._named(i, pt["belief"], index)
             v = _rat(pt["value"])
             # δ̂ = Σw·(v − Lc(b_i)): the point lifts the sawtooth only where δ̂ > 0.
             d = sum(w.values()) * v - self._lc(w)
@@ -139,6 +129,36 @@ class BoundsMixin:
         for u, sts in enumerate(self.sup):
             if not self.win[u]:
                 self.lbucket.setdefault(min(sts), []).append(sts)
+
+    def _vector(self, i: int, vec: list, st: list[int], ns: int) -> dict[int, int]:
+        """Return {model state: weight} of a point given as [[table index, weight], …]:
+        indices within ``states`` and strictly ascending, weights (positive by the schema)
+        with gcd 1 — the canonical form, so b = w/Σw is a distribution by construction."""
+        js = [j for j, _ in vec]
+        if max(js) >= ns:
+            raise Failed(f"point #{i} refers to state #{max(js)}, but only {ns} are listed")
+        if any(a >= b for a, b in zip(js, js[1:])) or gcd(*(k for _, k in vec)) != 1:
+            raise Failed(f"point #{i}: belief not canonical")
+        return {s: k for s, k in sorted((st[j], k) for j, k in vec)}
+
+    def _named(self, i: int, named: dict, index: dict) -> dict[int, int]:
+        """Return {model state: weight} (gcd 1) of a point given as {state name: "p"}; the
+        probabilities must be positive and sum to 1."""
+        b = {}
+        for name, text in named.items():
+            num, _, den = text.partition("/")  # the schema's rational: p or p/q, q > 0
+            num, den = int(num), int(den or 1)
+            if num <= 0:
+                raise Failed(f"point #{i}: probability {text} of ({name}) is not positive")
+            s = index.get(name)
+            b[self._state(name, f"point #{i}") if s is None else s] = (num, den)
+        den = lcm(*(d for _, d in b.values()))
+        w = {s: k * (den // d) for s, (k, d) in b.items()}
+        if sum(w.values()) != den:
+            raise Failed(f"point #{i}: probabilities sum to "
+                         f"{Fraction(sum(w.values()), den)}, not 1")
+        g = gcd(*w.values())
+        return {s: k // g for s, k in sorted(w.items())}
 
     def _read_witness(self, i: int, pt: dict) -> dict[tuple[int, int], int]:
         """Return {(action, observation): j} of point #i (names checked, j range later)."""

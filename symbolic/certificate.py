@@ -25,6 +25,7 @@ import os
 import tempfile
 from collections import deque
 from fractions import Fraction
+from math import gcd, lcm
 from pathlib import Path
 
 from surecost import __version__
@@ -247,7 +248,7 @@ def build_certificate(problem, model_path, constants, result, epsilon=None, mode
     if result.chain is not None and (paper or "upper_dag" in cert):
         cert["chain"] = [[w.sid[u], w.cidx[s], q(v)] for (s, u), v in result.chain.value.items()]
     if sub is not None:
-        cert["subsolution"] = subsolution_block(problem, sub)
+        cert["subsolution"] = subsolution_block(problem, sub, w.cidx)
     if fsc is not None:
         cert["fsc"] = fsc_block(problem, fsc)
     return cert
@@ -323,15 +324,30 @@ def state_win_certificate(problem, model_path, constants, win, result=None, epsi
                     for z, acts in ev["actions"].items() if z in rep],
     }
     if solve and win.almost_sure:
-        cert["subsolution"] = subsolution_block(problem, result.subsolution)
+        cert["subsolution"] = subsolution_block(problem, result.subsolution,
+                                                {s: s for s in range(n)})
         if getattr(result, "fsc", None) is not None:
             cert["fsc"] = fsc_block(problem, result.fsc)
     return cert
 
 
-def subsolution_block(problem, sub) -> dict:
-    """Return the ``subsolution`` block of an ``evidence.SubSolution`` (states by name)."""
+def _weights(b: dict, cidx: dict[int, int]) -> list[list[int]]:
+    """Return the canonical integer vector [[state-table index, weight], …] of a belief."""
+    den = lcm(*(Fraction(p).denominator for p in b.values()))
+    ws = {cidx[s]: int(Fraction(p) * den) for s, p in b.items() if p}
+    g = gcd(*ws.values())
+    return [[j, k // g] for j, k in sorted(ws.items())]
+
+
+def subsolution_block(problem, sub, cidx: dict[int, int] | None = None) -> dict:
+    """Return the ``subsolution`` block of an ``evidence.SubSolution``.
+
+    A point's belief is the canonical integer vector over the ``states`` table when all
+    its states are listed there (``cidx``: model state -> table index), else a map from
+    state names to probabilities (docs/certificate.md); corners are named.
+    """
     name = problem.state_name
+    cidx = cidx or {}
     # A point with v ≤ Lc(b) never lifts the sawtooth: dropping it changes nothing else
     # (a witness naming it values its successor by Lc, which that point's term cannot beat).
     keep = [i for i, (b, v) in enumerate(sub.points) if v > sub.corner_value(b)]
@@ -340,7 +356,11 @@ def subsolution_block(problem, sub) -> dict:
     out = []
     for i in keep:
         b, v = sub.points[i]
-        pt = {"belief": {name(s): q(pr) for s, pr in sorted(b.items()) if pr}, "value": q(v)}
+        if all(s in cidx for s, pr in b.items() if pr):
+            pt = {"belief": _weights(b, cidx), "value": q(v)}
+        else:
+            pt = {"belief": {name(s): q(pr) for s, pr in sorted(b.items()) if pr},
+                  "value": q(v)}
         if wit is not None:
             w: dict[str, dict[str, int]] = {}
             for (a, z), j in sorted(wit[i].items()):

@@ -626,6 +626,39 @@ def test_upper_from_the_paper_dag_next_to_a_subsolution():
     assert rep.verdict == VERIFIED, rep.lines()
 
 
+def point_belief(cert, pt) -> dict[str, Fraction]:
+    """Return {state name: probability} of a written point (either belief form)."""
+    b = pt["belief"]
+    if isinstance(b, dict):
+        return {n: Fraction(p) for n, p in b.items()}
+    tot = sum(k for _, k in b)
+    return {cert["states"][j]: Fraction(k, tot) for j, k in b}
+
+
+def named_points(cert) -> dict:
+    """Return a copy of ``cert`` whose points name their states (the other belief form)."""
+    out = copy.deepcopy(cert)
+    for pt in out.get("subsolution", {}).get("points", []):
+        pt["belief"] = {n: q(p) for n, p in sorted(point_belief(cert, pt).items())}
+    return out
+
+
+def test_both_point_forms_verify_and_agree():
+    """The writer names a point's states by the state table when it can (an integer vector,
+    several times smaller); the named form checks the same."""
+    cert, problem = witness_cert("cheese_small")
+    assert all(isinstance(pt["belief"], list) for pt in cert["subsolution"]["points"])
+    a, b = recheck(cert, "cheese_small", problem), recheck(named_points(cert), "cheese_small",
+                                                           problem)
+    assert a.verdict == b.verdict == VERIFIED, (a.lines(), b.lines())
+    bad = copy.deepcopy(cert)
+    pt = bad["subsolution"]["points"][0]
+    pt["belief"] = [[j, 2 * k] for j, k in pt["belief"]]  # same belief, not canonical
+    assert "not canonical" in dict((n, w) for n, _, w in recheck(bad, "cheese_small",
+                                                                 problem).obligations)[
+        "subsolution-corners"]
+
+
 def test_corner_checked_with_the_sawtooth_where_the_corners_alone_do_not_pass():
     """A corner equal to the exact value of its state passes only with the points at its
     successors (the quick test with Lc alone fails there): the checker falls back to
@@ -637,7 +670,7 @@ def test_corner_checked_with_the_sawtooth_where_the_corners_alone_do_not_pass():
     assert singles
     good = copy.deepcopy(cert)
     for pt in singles:
-        good["subsolution"]["corners"][next(iter(pt["belief"]))] = pt["value"]
+        good["subsolution"]["corners"][next(iter(point_belief(cert, pt)))] = pt["value"]
     calls, phase = [], []
     ck = _bounds_checker()(good, _path("cheese_small").read_bytes(), lambda c: problem, {})
     backup, corners = ck._backup, ck.ob_subsolution_corners
@@ -646,6 +679,6 @@ def test_corner_checked_with_the_sawtooth_where_the_corners_alone_do_not_pass():
     assert ck.run().verdict == VERIFIED, ck.report.lines()
     assert any(calls)  # some corner needed the sawtooth
     bad = copy.deepcopy(good)
-    name = next(iter(singles[0]["belief"]))
+    name = next(iter(point_belief(cert, singles[0])))
     bad["subsolution"]["corners"][name] = _bump(singles[0]["value"], Fraction(1, 1000))
     assert failed(recheck(bad, "cheese_small", problem)) == "subsolution-corners"

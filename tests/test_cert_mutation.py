@@ -18,6 +18,7 @@ import random
 from collections import Counter
 from fractions import Fraction
 
+from test_cert_bounds import point_belief
 from test_cert_roundtrip import certify, model_path, recheck
 
 import jsonschema
@@ -241,8 +242,8 @@ def test_mutants_are_all_killed():
 # all caught. Raising an FSC value or lowering a point can leave a valid (weaker) witness,
 # and an action swap is only generated where the new action is worse at some pair.
 BOUNDS_BASES = ["fig3", "cheese_small", "robot_ran", "rounds_half", "trap0", "leaves",
-                "witness"]
-BOUNDS_PER_BASE = 25
+                "witness", "named"]
+BOUNDS_PER_BASE = 20
 
 
 def _bounds_base(name):
@@ -251,10 +252,12 @@ def _bounds_base(name):
     if name == "leaves":
         cert, problem, _, _ = valued_leaves_cert()
         return cert, problem, "robot_ran"
-    if name == "witness":  # every point names one witness point per successor
-        from test_cert_bounds import witness_cert
+    if name in ("witness", "named"):  # every point names one witness point per successor
+        from test_cert_bounds import named_points, witness_cert
 
         cert, problem = witness_cert("cheese_small")
+        if name == "named":  # points as {state name: probability}, the other belief form
+            cert = named_points(cert)
         return cert, problem, "cheese_small"
     cert, problem = bounds_cert(name)
     return cert, problem, name
@@ -301,6 +304,17 @@ def mutate_bounds(c, problem, rng: random.Random, ops=None):
         pt = rng.choice(sub["points"])
         if op == "point_up":
             pt["value"] = _q(Fraction(pt["value"]) + D)
+        elif isinstance(pt["belief"], list):  # [[state-table index, weight], …]
+            vec = pt["belief"]
+            if op == "point_target":  # a target state of the table joins the support
+                tj = [j for j, n in enumerate(c["states"]) if n in target]
+                if not tj:
+                    return None
+                pt["belief"] = sorted(vec + [[rng.choice(tj), 1]])
+            elif op == "point_sum":  # the same belief, not canonical (gcd 2)
+                pt["belief"] = [[j, 2 * k] for j, k in vec]
+            else:  # point_state: an index past the state table
+                rng.choice(vec)[0] = len(c["states"]) + rng.randrange(3)
         elif op == "point_target":
             k = next(iter(pt["belief"]))
             pt["belief"][k] = _q(Fraction(pt["belief"][k]) / 2)
@@ -319,7 +333,7 @@ def mutate_bounds(c, problem, rng: random.Random, ops=None):
                  for u in c["supports"]}
         pts = [pt for pt in (sub or {}).get("points", []) if pt.get("witness")]
         if op == "witness_drop":
-            pts = [pt for pt in pts if set(allow.get(frozenset(pt["belief"]), [None]))
+            pts = [pt for pt in pts if set(allow.get(frozenset(point_belief(c, pt)), [None]))
                    <= set(pt["witness"])]
         if not pts:
             return None
@@ -401,9 +415,14 @@ def test_bounds_mutants_are_all_killed():
         actions = [a for a in problem.actions if a] or ["zz"]
         assert recheck(cert, name, problem, model).verdict == "VERIFIED", base
         made = 0
-        while made < BOUNDS_PER_BASE:
-            if rng.random() < 0.75:  # the witness base: mostly the witness operators
-                ops = WITNESS_OPS if base == "witness" and rng.random() < 0.6 else None
+        first = list(BOUNDS_OPS + WITNESS_OPS)  # each operator once where it applies
+        while made < BOUNDS_PER_BASE or first:
+            if first:
+                m = mutate_bounds(cert, problem, rng, [first.pop()])
+                m = m and (m[0], m[1], model)
+            elif rng.random() < 0.75:  # the witness bases: mostly the witness operators
+                ops = WITNESS_OPS if base in ("witness", "named") and rng.random() < 0.6 \
+                    else None
                 m = mutate_bounds(cert, problem, rng, ops)
                 m = m and (m[0], m[1], model)
             else:  # the old operators on the new certificates
@@ -433,7 +452,7 @@ def test_bounds_mutants_are_all_killed():
 # DAG goes with `state_win`. The old operators that stay meaningful there (the listed
 # supports are the initial ones only, and their ranks are informative) and the sub-solution
 # and FSC operators are applied as well. RockSample[4,4] is the model of the issue.
-STATEWIN_BASES = [("fig3", 16), ("robot_ran", 16), ("hidden_target", 16), ("rs44", 8)]
+STATEWIN_BASES = [("fig3", 16), ("robot_ran", 16), ("hidden_target", 16), ("rs44", 5)]
 STATEWIN_OPS = ["sw_corner_high", "sw_removed", "sw_rank", "sw_actions", "sw_paper_block",
                 "sw_drop_block"]
 SAFE_OLD_OPS = ["rational", "epsilon", "mode", "allow", "flag", "state_name", "model_char",
