@@ -28,6 +28,7 @@ from __future__ import annotations
 
 import math
 import time
+import weakref
 from fractions import Fraction
 
 import numpy as np
@@ -38,7 +39,12 @@ _DENSE = 40_000_000  # entries of a dense int64 lookup table (320 MB at most)
 
 
 class Kit:
-    """Per-action sparse float and integer transition matrices of a problem (cached)."""
+    """Per-action sparse float and integer transition matrices of a problem (cached).
+
+    Built in one pass over ``problem.succ`` into flat (state, successor, numerator,
+    denominator) lists per action; the common denominator D and the scaled integers
+    D·δ, D·c are computed on int64 arrays when they fit (else on Python integers).
+    """
 
     def __init__(self, problem):
         import scipy.sparse as sp
@@ -46,65 +52,116 @@ class Kit:
         self.problem = problem
         n = self.n = problem.n_states
         self.na = len(problem.actions)
+        na = self.na
         self.obs = np.asarray(problem.obs, dtype=np.int64)
         self.tmask = np.zeros(n, dtype=bool)
         for s in problem.target:
             self.tmask[s] = True
-        dens = {Fraction(q).denominator for row in problem.succ for dist in row.values()
-                for _, q in dist}
-        dens |= {Fraction(c).denominator for row in problem.cost for c in row.values()}
+        rows = [[] for _ in range(na)]  # per action: source state of each entry
+        cols = [[] for _ in range(na)]
+        qnum = [[] for _ in range(na)]
+        qden = [[] for _ in range(na)]
+        cst = [[] for _ in range(na)]  # per action: (state, cost) of enabled states
+        qs = [[] for _ in range(na)]
+        for s, row in enumerate(problem.succ):
+            crow = problem.cost[s]
+            for a, dist in row.items():
+                cst[a].append((s, _frac(crow[a])))
+                ts, ps = zip(*dist)
+                rows[a].extend([s] * len(ts))
+                cols[a].extend(ts)
+                qs[a].extend(ps)
+        for a in range(na):
+            try:  # Fractions (or ints): read the two integers directly
+                qnum[a] = [q.numerator for q in qs[a]]
+                qden[a] = [q.denominator for q in qs[a]]
+            except AttributeError:
+                fr = [_frac(q) for q in qs[a]]
+                qnum[a] = [q.numerator for q in fr]
+                qden[a] = [q.denominator for q in fr]
+        del qs
+        dens = set()
+        for a in range(na):
+            dens.update(qden[a])
+            dens.update(c.denominator for _, c in cst[a])
         den = 1
         for d in dens:
             if den % d:
                 den = den * d // math.gcd(den, d)
         self.D = den
+        self.intok = den < _LIM
         self.P, self.Q, self.Qobj, self.cost, self.cint, self.cobj, self.en = \
             [], [], [], [], [], [], []
+        cint_ok = self.intok
         maxc = 0
-        self.intok = den < _LIM
-        for a in range(self.na):
-            ci, pv, qv = [], [], []
-            ptr = [0]
-            cf = np.zeros(n)
-            cd = [0] * n
+        for a in range(na):
             en = np.zeros(n, dtype=bool)
-            for s in range(n):
-                dist = problem.succ[s].get(a)
-                if dist is not None:
-                    en[s] = True
-                    c = Fraction(problem.cost[s][a])
-                    cf[s] = float(c)
-                    cd[s] = c.numerator * (den // c.denominator)
-                    maxc = max(maxc, cd[s])
-                    for t, q in dist:
-                        q = Fraction(q)
-                        ci.append(t)
-                        v = q.numerator * (den // q.denominator)
-                        qv.append(v)
-                        pv.append(v / den)
-                ptr.append(len(ci))
-            ptr = np.array(ptr, dtype=np.int64)
-            ci = np.array(ci, dtype=np.int64)
-            self.P.append(sp.csr_matrix((np.array(pv, dtype=float), ci, ptr), shape=(n, n)))
+            st = np.array([s for s, _ in cst[a]], dtype=np.int64)
+            en[st] = True
+            cf = np.zeros(n)
+            cf[st] = [float(c) for _, c in cst[a]]
+            cd = [c.numerator * (den // c.denominator) for _, c in cst[a]]
+            co = np.zeros(n, dtype=object)
+            co[st] = cd
+            maxc = max([maxc] + cd)
+            src = np.array(rows[a], dtype=np.int64)
+            ptr = np.zeros(n + 1, dtype=np.int64)
+            np.cumsum(np.bincount(src, minlength=n), out=ptr[1:])
+            ci = np.array(cols[a], dtype=np.int64)
+            qv = [x * (den // d) for x, d in zip(qnum[a], qden[a])]
             qo = np.empty(len(qv), dtype=object)
             qo[:] = qv
+            if self.intok:
+                qi = np.array(qv, dtype=np.int64)
+                pv = qi / float(den) if den < (1 << 53) else np.array([x / den for x in qv])
+            else:
+                qi = None
+                pv = np.array([x / den for x in qv], dtype=float)
+            self.P.append(sp.csr_matrix((pv.astype(float), ci, ptr), shape=(n, n)))
             self.Qobj.append(qo)
-            self.Q.append(np.array(qv, dtype=np.int64) if self.intok else None)
-            co = np.empty(n, dtype=object)
-            co[:] = cd
+            self.Q.append(qi)
             self.cobj.append(co)
-            self.cint.append(np.array(cd, dtype=np.int64) if maxc < _LIM else None)
             self.cost.append(cf)
             self.en.append(en)
+            self.cint.append(co)  # replaced by int64 arrays below when they fit
         self.maxc = maxc
-        self.succsets = [[frozenset(self.P[a].indices[self.P[a].indptr[s]:self.P[a].indptr[s + 1]]
-                                    .tolist()) for s in range(n)] for a in range(self.na)]
+        cint_ok = cint_ok and maxc < _LIM
+        self.cint = [c.astype(np.int64) if cint_ok else None for c in self.cint]
+        self._succsets: dict = {}
+
+    @property
+    def succsets(self):
+        """succsets[a][s] = frozenset of the successors of s under a (built per action on
+        first use; the vectorised code reads ``P[a]`` instead)."""
+        kit = self
+
+        class _PerAction:
+            def __getitem__(self, a):
+                got = kit._succsets.get(a)
+                if got is None:
+                    P = kit.P[a]
+                    ip, ix = P.indptr.tolist(), P.indices.tolist()
+                    got = kit._succsets[a] = [frozenset(ix[ip[s]:ip[s + 1]])
+                                              for s in range(kit.n)]
+                return got
+
+        return _PerAction()
+
+
+def _frac(x) -> Fraction:
+    return x if isinstance(x, Fraction) else Fraction(x)
+
+
+_KITS: "weakref.WeakKeyDictionary" = weakref.WeakKeyDictionary()
 
 
 def kit_of(m) -> Kit:
-    k = getattr(m, "_kit", None)
+    """The :class:`Kit` of ``m.problem`` (or of ``m`` itself when it is a problem), built
+    once per problem (so ``bounds.exact_corners`` and stage 1 share it)."""
+    problem = getattr(m, "problem", m)
+    k = _KITS.get(problem)
     if k is None:
-        k = m._kit = Kit(m.problem)
+        k = _KITS[problem] = Kit(problem)
     return k
 
 
@@ -331,11 +388,11 @@ def class_supports(m, win):
     sup = [cls[z] for z in sorted(cls)]
     allow = [tuple(p.enabled(min(u))) for u in sup]
     kit = kit_of(m)
+    zof = {u: z for z, u in cls.items()}
 
     def update(u, a):
-        ss = kit.succsets[a]
-        zs = {int(kit.obs[t]) for t in frozenset().union(*[ss[s] for s in u])}
-        return {z: cls[z] for z in zs if z in cls}
+        t = _expand(kit.P[a], m.cls[zof[u]])[1]
+        return {z: cls[z] for z in np.unique(kit.obs[t]).tolist() if z in cls}
 
     return _Supports(m, win, sup, allow, update)
 
@@ -697,3 +754,85 @@ def certify_fsc(problem, m, nodes: list, alpha: list, init: dict, deadline: floa
     for k, xv in zip(keys.tolist(), X.tolist()):
         vals[(k // n, k % n)] = Fraction(xv, den)
     return vals
+
+
+# ---------------------------------------------------------------------------------------
+# Exact corners (stage 1), vectorised.
+
+def corners_arrays(problem, good, fv: np.ndarray, bits: int = 30, sweeps: int = 1000):
+    """Return (K, h, ok): integer corners K (value K/2^bits, 0 off ``good``) and H.
+
+    The float corners ``fv`` rounded down to the 2^-bits grid (as ``bounds._dyadic_down``)
+    and repaired until, exactly, for every state s of ``good`` and every enabled action a,
+
+        D·K(s) ≤ Cd(s, a)·2^B + Σ_t Qd(s, a, t)·V(t),   V = K on good, H·2^B elsewhere, 0 on T
+
+    (D, Qd = D·δ, Cd = D·c integers of :class:`Kit`): that is corner(s) ≤ c(s, a) +
+    Σ δ·corner. A violated row gets K(s) = ⌊min_a rhs / D⌋ (all violated rows at once per
+    sweep; values only go down, so a passing sweep is a fixpoint). H = ⌈max corner / p_min⌉ + 1
+    with p_min the least transition probability. ``ok`` is False when ``sweeps`` sweeps do
+    not reach a fixpoint (the caller then falls back to zero corners).
+    """
+    kit = kit_of(problem)
+    n = kit.n
+    sc = 1 << bits
+    gmask = np.zeros(n, dtype=bool)
+    if good:
+        gmask[np.fromiter(good, dtype=np.int64, count=len(good))] = True
+    gmask &= ~kit.tmask
+    badmask = ~gmask & ~kit.tmask
+    y = np.where(gmask, np.asarray(fv, dtype=float), 0.0)
+    y = np.where(y > 0, np.floor(y * (1 - 1e-9) * float(sc)), 0.0)
+    Kl = [int(v) for v in y.tolist()]
+    kmax = max(Kl, default=0)
+    qmin = min((int(q.min()) for q in (kit.Q if kit.intok else kit.Qobj) if len(q)), default=0)
+    D = kit.D
+    if qmin <= 0:  # no transitions at all: p_min = 1 by convention
+        qmin, dq = 1, 1
+    else:
+        dq = D
+    # h = ⌈top / p_min⌉ + 1 with top = kmax / sc and p_min = qmin / dq
+    h = -((-kmax * dq) // (sc * qmin)) + 1
+    hs = h * sc
+    maxv = max(kmax, hs)
+    small = kit.intok and kit.cint[0] is not None if kit.na else False
+    small = small and (kit.maxc * sc + D * maxv * 2) < _LIM // 4 and D * maxv < _LIM // 4
+    dt = np.int64 if small else object
+    if small:
+        V = np.array(Kl, dtype=np.int64)
+        V[badmask] = hs
+    else:
+        V = np.empty(n, dtype=object)
+        V[:] = Kl
+        V[badmask] = hs
+        V[kit.tmask] = 0
+    gid = np.nonzero(gmask)[0]
+    per_a = []
+    for a in range(kit.na):
+        rows = gid[kit.en[a][gid]]
+        if not len(rows):
+            continue
+        own, t, _, idx = _expand(kit.P[a], rows, True)
+        q = kit.Q[a][idx] if small else kit.Qobj[a][idx]
+        lens = np.bincount(own, minlength=len(rows))
+        starts = np.concatenate([[0], np.cumsum(lens)[:-1]]).astype(np.int64)
+        cb = (kit.cint[a] if small else kit.cobj[a])[rows] * sc
+        per_a.append((rows, t, q, starts, cb))
+    for _ in range(sweeps):
+        best = np.full(n, -1, dtype=dt) if small else np.full(n, None, dtype=object)
+        has = np.zeros(n, dtype=bool)
+        for rows, t, q, starts, cb in per_a:
+            rhs = cb + np.add.reduceat(q * V[t], starts)
+            cur = best[rows]
+            take = ~has[rows] | (rhs < np.where(has[rows], cur, rhs))
+            best[rows[take]] = rhs[take]
+            has[rows] = True
+        viol = has & gmask
+        sel = np.nonzero(viol)[0]
+        sel = sel[(V[sel] * D) > best[sel]]
+        if not len(sel):
+            out = V.copy()
+            out[~gmask] = 0
+            return out, h, True
+        V[sel] = best[sel] // D
+    return None, h, False

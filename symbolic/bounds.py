@@ -474,40 +474,22 @@ def exact_corners(problem, win, fv: np.ndarray) -> tuple[dict[int, Fraction], Fr
     supports get H ≥ max corner / min probability, which makes actions reaching them
     satisfy the inequality. Returns (corners, H).
     """
+    from .bottom import corners_arrays
+
     target = problem.target
     good = _winning_states(win, target)
-    corner = {s: _dyadic_down(float(fv[s])) for s in good}
-    pmin = min((q for row in problem.succ for d in row.values() for _, q in d), default=Fraction(1))
-    top = max(corner.values(), default=Fraction(0))
-    h = Fraction(math.ceil(top / pmin) + 1)
-    bad = {s for s in range(problem.n_states) if s not in good and s not in target}
-
-    def val(t):
-        if t in target:
-            return 0
-        return corner[t] if t in good else h
-
-    for _ in range(1000):
-        changed = False
-        for s in sorted(good):
-            best = None
-            for a, dist in problem.succ[s].items():
-                r = problem.cost[s][a] + sum(q * val(t) for t, q in dist)
-                if best is None or r < best:
-                    best = r
-            if best is not None and corner[s] > best:
-                corner[s] = Fraction(math.floor(best * (1 << SCALE_BITS)), 1 << SCALE_BITS)
-                changed = True
-        if not changed:
-            break
-    else:  # pragma: no cover - repair did not converge: fall back to zero corners
-        corner = dict.fromkeys(good, Fraction(0))
-        h = Fraction(0)
-    out = {s: v for s, v in corner.items() if v}
-    for s in bad:
-        if h:
-            out[s] = h
-    return out, h
+    sc = 1 << SCALE_BITS
+    # vectorised repair in integers (bottom.corners_arrays; Gauss-Seidel in Fractions was
+    # 8 s on RockSample[7,8])
+    K, h, ok = corners_arrays(problem, good, fv, SCALE_BITS)
+    if not ok:  # pragma: no cover - repair did not converge: fall back to zero corners
+        return {}, Fraction(0)
+    out = {s: Fraction(int(K[s]), sc) for s in sorted(good) if K[s]}
+    if h:
+        for s in range(problem.n_states):
+            if s not in good and s not in target:
+                out[s] = Fraction(h)
+    return out, Fraction(h)
 
 
 def _allowed_supports(m: _Model, win, deadline: float | None = None) -> list | None:
@@ -986,9 +968,14 @@ def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int]
             roots.append(z)
     i = 0
     rows = {}
+    def late():
+        return deadline is not None and time.monotonic() > deadline
+
     while i < len(pairs):
         n, s = pairs[i]
         i += 1
+        if (i & 1023) == 0 and late():
+            return None
         if s in target:
             continue
         _, a, nxt = nodes[n]
@@ -1032,6 +1019,8 @@ def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int]
         x[(n, s)] = _dyadic_up(float(av), 1e-7)
     if x is not None:
         for _ in range(20):
+            if late():
+                return None
             viol = []
             for p, (c, d) in rows.items():
                 r = c + sum(q * x[w] for w, q in d)
@@ -1045,7 +1034,7 @@ def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int]
         else:
             x = None
     if x is None:
-        if len(rows) > 3000:  # an exact dense solve of large components is out of reach
+        if len(rows) > 3000 or late():  # an exact dense solve of large components is out of reach
             return None
         try:
             x, _ = solve_rows(rows, list(rows))
@@ -1339,7 +1328,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     stats: dict = {}
     m = _Model(problem, win)
     good = _winning_states(win, problem.target)
-    fv = _float_corners(problem, good)
+    fv = _float_corners(problem, good, 5.0 if deadline is None else
+                        max(0.1, min(5.0, 0.1 * (deadline - time.monotonic()))))
     corners, _h = exact_corners(problem, win, fv)
     fv = np.array([float(corners.get(s, 0)) for s in range(problem.n_states)])
     base_sub = SubSolution(corners=dict(corners), points=[])
@@ -1435,7 +1425,28 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     lower = _Lower(m, fv)
     search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
 
-    def certify(cdead):
+    # the measured cost of the exact checks: {"upper": (s, nodes), "lower": (s, points),
+    # "lower0": s with no points}; with a time limit the search stops when the predicted
+    # cost of certifying what it has would reach the deadline
+    ccost: dict = {}
+
+    def cert_estimate() -> float:
+        """Predicted seconds to certify the current nodes and points (scaled linearly from
+        the last measured checks, times 1.3, plus 0.5 s)."""
+        est = 0.0
+        t_u, n_u = ccost.get("upper", (0.0, 0))
+        est += t_u * max(1.0, len(upper.nodes) / max(1, n_u))
+        t0l = ccost.get("lower0", 0.0)
+        t_l, n_l = ccost.get("lower", (None, 0))
+        if t_l is None or n_l == 0:
+            per = 0.02  # no measurement with points yet: a conservative 20 ms per point
+        else:
+            per = max(0.0, t_l - t0l) / n_l
+        est += t0l + per * lower.count
+        return 1.3 * est + 0.5
+
+    def certify(udead, ldead):
+        """Certify the current controller (until ``udead``) and points (until ``ldead``)."""
         nonlocal best_lower, best_upper, best_fsc, best_sub
         init = {}
         for _, b in search.roots:
@@ -1443,21 +1454,24 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             if j >= 0:
                 init[b.z] = j
         t0 = time.monotonic()
+        nn, npts = len(upper.nodes), lower.count
         if len(init) == len(search.roots):
-            udead = None if cdead is None else time.monotonic() + 0.5 * max(
-                0.0, cdead - time.monotonic())
             fsc = certify_upper(problem, upper.nodes, upper.alpha, init, m, udead)
             if fsc is not None:
                 hi = fsc.upper(problem)
                 if hi < best_upper:
                     best_upper, best_fsc = hi, fsc
         t1 = time.monotonic()
-        # the lower check gets its own 30 s even when the upper one used up cdead
-        sub = certify_lower(problem, win, m, corners, lower,
-                            None if cdead is None else max(cdead, time.monotonic() + 30))
+        sub = certify_lower(problem, win, m, corners, lower, ldead)
         t2 = time.monotonic()
+        ccost["upper"] = (t1 - t0, nn)
+        if npts == 0:
+            ccost["lower0"] = t2 - t1
+        elif sub is not None or t2 - t1 > ccost.get("lower", (0.0, 1))[0] * npts / max(
+                1, ccost.get("lower", (0.0, 1))[1]):
+            ccost["lower"] = (t2 - t1, npts)  # a timed-out check is a lower bound on the cost
         stats.setdefault("certify", []).append((round(t1 - t0, 3), round(t2 - t1, 3),
-                                                lower.count, len(upper.nodes)))
+                                                npts, nn))
         if sub is not None:
             lo = sum((pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs), Fraction(0))
             if lo > best_lower:
@@ -1465,47 +1479,74 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         report(search.trials, best_lower, best_upper, True, len(best_sub.points),
                len(best_fsc.actions) if best_fsc else 0)
 
-    # first certification: bounded by a tenth of the remaining time (the corner lower
-    # bound and the bottom controller's upper bound, before any search)
-    certify(None if deadline is None else time.monotonic() + 0.1 * left())
+    # first certification (the corner lower bound and the bottom controller's upper
+    # bound, before any search); with a time limit it may use all of it
+    if deadline is None:
+        certify(None, None)
+    else:
+        certify(time.monotonic() + 0.5 * left(), deadline)
     stats["t_first_trial"] = round(time.monotonic() - start, 3)
     goal = 0.5
     chunk = 20.0
+    final = False
     try:
         while True:
             crit = _crit(epsilon, mode, best_lower, best_upper)
             if crit is not None:
                 return BoundsResult(best_lower, best_upper, best_fsc, best_sub, history, True,
                                     crit, "criterion met", search.trials, stats)
-            if reason == "interrupted":
+            if reason == "interrupted" or final:
                 break
             now = time.monotonic()
-            if deadline is not None and now > deadline:
+            if deadline is not None and now + cert_estimate() > deadline:
                 reason = "time limit"
                 break
-            # search in growing chunks, certifying after each (anytime certified bounds)
-            # each chunk leaves a quarter of what remains for its certification (with a
-            # time limit the last certification ends by the deadline)
-            sdl = now + chunk if deadline is None else min(now + chunk,
-                                                           now + 0.75 * (deadline - now))
+            # search in growing chunks, certifying after each (anytime certified bounds).
+            # With a time limit: the first chunk is short (a fifth of what is left, so the
+            # first check measures the cost of certifying), and every chunk stops once
+            # the predicted cost of certifying its points would pass the deadline (that
+            # chunk is the last one)
+            if deadline is None:
+                sdl = now + chunk
+            elif "lower" not in ccost:
+                sdl = min(now + chunk, now + 0.2 * (deadline - now))
+            else:
+                sdl = min(now + chunk, now + 0.75 * (deadline - now))
             chunk *= 2
             t0 = search.trials
-            search.run(sdl, progress, start, goal)
+            while True:
+                t_run = time.monotonic()
+                step = sdl if deadline is None else min(
+                    sdl, t_run + max(0.25, min(2.0, 0.05 * (deadline - t_run))))
+                search.run(step, progress, start, goal)
+                now2 = time.monotonic()
+                if deadline is not None and now2 + cert_estimate() > deadline:
+                    final = True
+                    break
+                if now2 >= sdl or now2 < step:  # chunk over, or the float goal is met
+                    break
             # policy iteration on the search nodes: half the chunk's time, and at most
-            # half of what is left before the deadline (the rest is for certification)
+            # half of what is left once the certification is paid for
             t1 = time.monotonic()
-            idl = t1 + 0.5 * max(0.0, sdl - now)
+            idl = t1 + 0.5 * max(0.0, t1 - now)
+            if deadline is not None:
+                idl = min(idl, t1 + 0.5 * max(0.0, deadline - t1 - cert_estimate()))
             stats.setdefault("improve", []).append(
-                improve_fsc(m, win, upper, search.roots, idl if deadline is None
-                            else min(idl, t1 + 0.5 * max(0.0, deadline - t1))))
+                improve_fsc(m, win, upper, search.roots, idl))
             lo, hi = search.bounds()
-            cd = time.monotonic() + max(30.0, chunk / 2)
-            certify(cd if deadline is None else min(deadline, cd))
+            if deadline is None:
+                cd = time.monotonic() + max(30.0, chunk / 2)
+                certify(cd, max(cd, time.monotonic() + 30))  # the lower check: its own 30 s
+            else:
+                certify(min(deadline, time.monotonic() + 0.5 * max(0.0, deadline - time.monotonic())),
+                        deadline)
             if search.trials == t0 and (deadline is None or time.monotonic() < sdl):
                 goal *= 0.5  # float target met but the exact one not: tighten
                 if goal < 1e-6:
                     reason = "no progress"
                     break
+        if final:
+            reason = "time limit"
     except KeyboardInterrupt:
         reason = "interrupted"
     crit = _crit(epsilon, mode, best_lower, best_upper)
