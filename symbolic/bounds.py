@@ -1331,6 +1331,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     fv = _float_corners(problem, good, 5.0 if deadline is None else
                         max(0.1, min(5.0, 0.1 * (deadline - time.monotonic()))))
     corners, _h = exact_corners(problem, win, fv)
+    stats["t_corners"] = round(time.monotonic() - start, 3)
     fv = np.array([float(corners.get(s, 0)) for s in range(problem.n_states)])
     base_sub = SubSolution(corners=dict(corners), points=[])
     best_lower = sum((pz * base_sub.value(dict(b)) for pz, b in problem.initial_beliefs),
@@ -1398,6 +1399,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     def left():
         return math.inf if deadline is None else max(0.0, deadline - time.monotonic())
 
+    stats["t_closure"] = round(time.monotonic() - start, 3)
     upper = _Upper(m)
     bottom = _Bottom(m, win, upper, fv)
     upper.bottom = bottom
@@ -1422,31 +1424,37 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                 "kind": kind, "supports": len(got[0].sup), "nodes": got[1].nnode,
                 "pairs": got[1].npair, "cycling": int(sum(1 for c in got[1].ctrl if len(c) > 1)),
                 "seconds": round(time.monotonic() - t_sup, 3)})
+    stats["t_bottom"] = round(time.monotonic() - start, 3)
     lower = _Lower(m, fv)
     search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
 
-    # the measured cost of the exact checks: {"upper": (s, nodes), "lower": (s, points),
-    # "lower0": s with no points}; with a time limit the search stops when the predicted
-    # cost of certifying what it has would reach the deadline
-    ccost: dict = {}
+    # the measured cost of the exact checks: "upper": (s, nodes), "lower": [(s, points)]
+    # of the checks with points, "lower0": s with no points. With a time limit the search
+    # stops when the predicted cost of certifying what it has would reach the deadline.
+    ccost: dict = {"lower": []}
 
-    def cert_estimate() -> float:
-        """Predicted seconds to certify the current nodes and points (scaled linearly from
-        the last measured checks, times 1.3, plus 0.5 s)."""
-        est = 0.0
+    def est_upper() -> float:
         t_u, n_u = ccost.get("upper", (0.0, 0))
-        est += t_u * max(1.0, len(upper.nodes) / max(1, n_u))
-        t0l = ccost.get("lower0", 0.0)
-        t_l, n_l = ccost.get("lower", (None, 0))
-        if t_l is None or n_l == 0:
-            per = 0.02  # no measurement with points yet: a conservative 20 ms per point
-        else:
-            per = max(0.0, t_l - t0l) / n_l
-        est += t0l + per * lower.count
-        return 1.3 * est + 0.5
+        return 1.3 * t_u * max(1.0, len(upper.nodes) / max(1, n_u)) + 0.25
 
-    def certify(udead, ldead):
-        """Certify the current controller (until ``udead``) and points (until ``ldead``)."""
+    def est_lower() -> float:
+        """Predicted seconds of the lower check for the current points: the line through
+        the last two measured checks (through the no-point check with one), ×1.3."""
+        t0l = ccost.get("lower0", 0.0)
+        ms = ccost["lower"]
+        n = lower.count
+        if not ms:
+            return 1.3 * (t0l + 0.02 * n)  # no measurement yet: a guess of 20 ms a point
+        t2, n2 = ms[-1]
+        per = max(0.0, t2 - t0l) / max(1, n2)
+        if len(ms) > 1 and ms[-2][1] < n2:
+            t1, n1 = ms[-2]
+            per = max(0.0, (t2 - t1) / (n2 - n1), 0.25 * per)
+        return 1.3 * (t2 + per * max(0, n - n2)) if n > n2 else 1.3 * t2 * n / max(1, n2)
+
+    def certify(udead, ldead, with_lower=True):
+        """Certify the current controller (until ``udead``) and, unless ``with_lower`` is
+        False, the points (until ``ldead``)."""
         nonlocal best_lower, best_upper, best_fsc, best_sub
         init = {}
         for _, b in search.roots:
@@ -1462,16 +1470,18 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                 if hi < best_upper:
                     best_upper, best_fsc = hi, fsc
         t1 = time.monotonic()
-        sub = certify_lower(problem, win, m, corners, lower, ldead)
-        t2 = time.monotonic()
         ccost["upper"] = (t1 - t0, nn)
-        if npts == 0:
-            ccost["lower0"] = t2 - t1
-        elif sub is not None or t2 - t1 > ccost.get("lower", (0.0, 1))[0] * npts / max(
-                1, ccost.get("lower", (0.0, 1))[1]):
-            ccost["lower"] = (t2 - t1, npts)  # a timed-out check is a lower bound on the cost
+        sub = None
+        if with_lower:
+            sub = certify_lower(problem, win, m, corners, lower, ldead)
+            t2 = time.monotonic()
+            if npts == 0:
+                ccost["lower0"] = t2 - t1
+            else:  # (a timed-out check: its time is a lower bound on the cost)
+                ccost["lower"].append((t2 - t1, npts))
+        t2 = time.monotonic()
         stats.setdefault("certify", []).append((round(t1 - t0, 3), round(t2 - t1, 3),
-                                                npts, nn))
+                                                npts if with_lower else 0, nn))
         if sub is not None:
             lo = sum((pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs), Fraction(0))
             if lo > best_lower:
@@ -1488,40 +1498,50 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     stats["t_first_trial"] = round(time.monotonic() - start, 3)
     goal = 0.5
     chunk = 20.0
-    final = False
+    lower_done = False  # with a time limit: the last lower check has been made
     try:
         while True:
             crit = _crit(epsilon, mode, best_lower, best_upper)
             if crit is not None:
                 return BoundsResult(best_lower, best_upper, best_fsc, best_sub, history, True,
                                     crit, "criterion met", search.trials, stats)
-            if reason == "interrupted" or final:
+            if reason == "interrupted":
                 break
             now = time.monotonic()
-            if deadline is not None and now + cert_estimate() > deadline:
-                reason = "time limit"
-                break
+            if deadline is not None and now + (est_upper() if lower_done else
+                                               est_upper() + est_lower()) + 0.5 > deadline:
+                if lower_done or now + est_upper() + 1.0 > deadline:
+                    reason = "time limit"
+                    break
+                lower_done = True  # no time for another lower check: improve the upper one
             # search in growing chunks, certifying after each (anytime certified bounds).
             # With a time limit: the first chunk is short (a fifth of what is left, so the
-            # first check measures the cost of certifying), and every chunk stops once
-            # the predicted cost of certifying its points would pass the deadline (that
-            # chunk is the last one)
+            # first check measures the cost of certifying), and a chunk stops once the
+            # predicted cost of certifying its points would pass the deadline (that
+            # chunk's lower check is the last one; the time left after it goes to the
+            # search for the upper bound, checked alone)
             if deadline is None:
                 sdl = now + chunk
-            elif "lower" not in ccost:
+            elif lower_done:
+                sdl = deadline - est_upper() - 0.5
+            elif not ccost["lower"]:
                 sdl = min(now + chunk, now + 0.2 * (deadline - now))
             else:
                 sdl = min(now + chunk, now + 0.75 * (deadline - now))
             chunk *= 2
             t0 = search.trials
+            last = False
             while True:
                 t_run = time.monotonic()
                 step = sdl if deadline is None else min(
                     sdl, t_run + max(0.25, min(2.0, 0.05 * (deadline - t_run))))
                 search.run(step, progress, start, goal)
                 now2 = time.monotonic()
-                if deadline is not None and now2 + cert_estimate() > deadline:
-                    final = True
+                if deadline is not None and not lower_done and (
+                        now2 + est_upper() + est_lower() + 0.5 > deadline):
+                    # measured cost: this is the last lower check; a guess only: end the
+                    # chunk and measure (the check may still use up to the deadline)
+                    last = bool(ccost["lower"])
                     break
                 if now2 >= sdl or now2 < step:  # chunk over, or the float goal is met
                     break
@@ -1530,23 +1550,22 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             t1 = time.monotonic()
             idl = t1 + 0.5 * max(0.0, t1 - now)
             if deadline is not None:
-                idl = min(idl, t1 + 0.5 * max(0.0, deadline - t1 - cert_estimate()))
+                idl = min(idl, t1 + 0.5 * max(0.0, deadline - t1 - est_upper() - (
+                    0.0 if lower_done else est_lower())))
             stats.setdefault("improve", []).append(
                 improve_fsc(m, win, upper, search.roots, idl))
-            lo, hi = search.bounds()
             if deadline is None:
                 cd = time.monotonic() + max(30.0, chunk / 2)
                 certify(cd, max(cd, time.monotonic() + 30))  # the lower check: its own 30 s
             else:
-                certify(min(deadline, time.monotonic() + 0.5 * max(0.0, deadline - time.monotonic())),
-                        deadline)
+                certify(deadline, deadline, not lower_done)
+            if last:
+                lower_done = True
             if search.trials == t0 and (deadline is None or time.monotonic() < sdl):
                 goal *= 0.5  # float target met but the exact one not: tighten
                 if goal < 1e-6:
                     reason = "no progress"
                     break
-        if final:
-            reason = "time limit"
     except KeyboardInterrupt:
         reason = "interrupted"
     crit = _crit(epsilon, mode, best_lower, best_upper)
