@@ -1407,7 +1407,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     for kind in ("class", "support"):
         t_sup = time.monotonic()
         sdead = None if deadline is None else t_sup + (
-            0.05 * left() if kind == "class" else min(0.2 * left(), 10.0 + 0.05 * left()))
+            min(0.2 * left(), max(0.05 * left(), 5.0)) if kind == "class"
+            else min(0.2 * left(), 10.0 + 0.05 * left()))
         try:
             if kind == "class":
                 sup = class_supports(m, win)
