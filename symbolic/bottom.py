@@ -127,25 +127,24 @@ class Kit:
         self.maxc = maxc
         cint_ok = cint_ok and maxc < _LIM
         self.cint = [c.astype(np.int64) if cint_ok else None for c in self.cint]
-        self._succsets: dict = {}
+        self.succsets = _SuccSets(self)
 
-    @property
-    def succsets(self):
-        """succsets[a][s] = frozenset of the successors of s under a (built per action on
-        first use; the vectorised code reads ``P[a]`` instead)."""
-        kit = self
 
-        class _PerAction:
-            def __getitem__(self, a):
-                got = kit._succsets.get(a)
-                if got is None:
-                    P = kit.P[a]
-                    ip, ix = P.indptr.tolist(), P.indices.tolist()
-                    got = kit._succsets[a] = [frozenset(ix[ip[s]:ip[s + 1]])
-                                              for s in range(kit.n)]
-                return got
+class _SuccSets:
+    """``kit.succsets[a][s]`` = frozenset of the successors of s under a, built per action
+    on first use (the vectorised code reads ``P[a]`` instead)."""
 
-        return _PerAction()
+    def __init__(self, kit: Kit):
+        self.kit = kit
+        self.per: dict = {}
+
+    def __getitem__(self, a):
+        got = self.per.get(a)
+        if got is None:
+            P = self.kit.P[a]
+            ip, ix = P.indptr.tolist(), P.indices.tolist()
+            got = self.per[a] = [frozenset(ix[ip[s]:ip[s + 1]]) for s in range(self.kit.n)]
+        return got
 
 
 def _frac(x) -> Fraction:
