@@ -889,7 +889,7 @@ def improve_fsc(m: _Model, win, U: _Upper, roots: list, deadline: float | None =
         got = None
         for _fix in range(8):  # revert the nodes that got undefined or worse at their belief
             if not any(new[i] != old[i][0] for i in ids) or (
-                    _fix and deadline is not None and time.monotonic() > deadline):
+                    deadline is not None and time.monotonic() > deadline):
                 got = None
                 break
             got = _evaluate(m, U, new)
