@@ -36,6 +36,15 @@ Three stages, the first two in floats (numpy), the last one exact:
    failing points are dropped until a fixpoint (dropping lowers those terms). The
    witnesses go into the certificate, so the checker does one interpolation per successor.
 
+Schedule under a time limit (stages 2 and 3 alternate: search chunk, exact checks). The
+checks are all-or-nothing and the lower one costs time per point, so every check's time
+is measured; the first search chunk is short (a fifth of what is left, or less when a
+guess of 20 ms a point says its check would pass the deadline), later chunks stop when
+the predicted cost of certifying their points (the line through the last two measured
+checks, ×1.3) would pass the deadline. After the last lower check the remaining time goes
+to the search for the upper bound, whose check is cheap and is made alone. Every check
+gets the deadline itself, so the solve returns within about a second of the limit.
+
 When the reachable belief MDP under Allow is finite (cheese maze, F(n)), the paper's exact
 closure (``iteration.solve_closed``) gives the optimal values; they become the candidate
 sub-solution and the stationary policy the controller: lower = upper exactly once both
