@@ -1558,15 +1558,16 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             # policy iteration on the search nodes: half the chunk's time, and at most
             # half of what is left once the certification is paid for
             t1 = time.monotonic()
-            idl = t1 + 0.5 * max(0.0, t1 - now)
+            idl = t1 + 0.5 * max(0.0, sdl - now)
             if deadline is not None:
                 idl = min(idl, t1 + 0.5 * max(0.0, deadline - t1 - est_upper() - (
                     0.0 if lower_done else est_lower())))
             stats.setdefault("improve", []).append(
                 improve_fsc(m, win, upper, search.roots, idl))
             if deadline is None:
-                cd = time.monotonic() + max(30.0, chunk / 2)
-                certify(cd, max(cd, time.monotonic() + 30))  # the lower check: its own 30 s
+                t2 = time.monotonic()
+                cd = t2 + max(30.0, chunk / 2)
+                certify(t2 + 0.5 * (cd - t2), max(cd, t2 + 30))  # the lower check: its own 30 s
             else:
                 certify(deadline, deadline, not lower_done)
             if last:
