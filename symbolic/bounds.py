@@ -1499,12 +1499,14 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         report(search.trials, best_lower, best_upper, True, len(best_sub.points),
                len(best_fsc.actions) if best_fsc else 0)
 
-    # first certification (the corner lower bound and the bottom controller's upper
-    # bound, before any search); with a time limit it may use all of it
+    # first certification: the bottom controller's upper bound, before any search. The
+    # lower check without points gives the corner bound (already best_lower); it is made
+    # for its fixed cost (building the integer model), measured for the schedule, unless
+    # less than 2 s are left
     if deadline is None:
         certify(None, None)
     else:
-        certify(time.monotonic() + 0.5 * left(), deadline)
+        certify(time.monotonic() + 0.5 * left(), deadline, left() > 2.0)
     stats["t_first_trial"] = round(time.monotonic() - start, 3)
     goal = 0.5
     chunk = 20.0
