@@ -1448,8 +1448,9 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         return 1.3 * t_u * max(1.0, len(upper.nodes) / max(1, n_u)) + 0.25
 
     def est_lower() -> float:
-        """Predicted seconds of the lower check for the current points: the line through
-        the last two measured checks (through the no-point check with one), ×1.3."""
+        """Predicted seconds of the lower check for the current points: the last check's
+        time ×1.1 plus the new points at the slope of the line through the last two
+        measured checks (through the no-point check with one), ×1.3."""
         t0l = ccost.get("lower0", 0.0)
         ms = ccost["lower"]
         n = lower.count
@@ -1460,7 +1461,9 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         if len(ms) > 1 and ms[-2][1] < n2:
             t1, n1 = ms[-2]
             per = max(0.0, (t2 - t1) / (n2 - n1), 0.25 * per)
-        return 1.3 * (t2 + per * max(0, n - n2)) if n > n2 else 1.3 * t2 * n / max(1, n2)
+        # re-checking the n2 points of the last check costs at most its time (the compiled
+        # integer rows are cached); the new points cost ``per`` each, with a 30 % margin
+        return 1.1 * t2 + 1.3 * per * max(0, n - n2)
 
     def certify(udead, ldead, with_lower=True):
         """Certify the current controller (until ``udead``) and, unless ``with_lower`` is
