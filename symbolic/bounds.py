@@ -36,6 +36,15 @@ Three stages, the first two in floats (numpy), the last one exact:
    failing points are dropped until a fixpoint (dropping lowers those terms). The
    witnesses go into the certificate, so the checker does one interpolation per successor.
 
+Schedule under a time limit (stages 2 and 3 alternate: search chunk, exact checks). The
+checks are all-or-nothing and the lower one costs time per point, so every check's time
+is measured; the first search chunk is short (a fifth of what is left, or less when a
+guess of 20 ms a point says its check would pass the deadline), later chunks stop when
+the predicted cost of certifying their points (the line through the last two measured
+checks, ×1.3) would pass the deadline. After the last lower check the remaining time goes
+to the search for the upper bound, whose check is cheap and is made alone. Every check
+gets the deadline itself, so the solve returns within about a second of the limit.
+
 When the reachable belief MDP under Allow is finite (cheese maze, F(n)), the paper's exact
 closure (``iteration.solve_closed``) gives the optimal values; they become the candidate
 sub-solution and the stationary policy the controller: lower = upper exactly once both
@@ -474,40 +483,22 @@ def exact_corners(problem, win, fv: np.ndarray) -> tuple[dict[int, Fraction], Fr
     supports get H ≥ max corner / min probability, which makes actions reaching them
     satisfy the inequality. Returns (corners, H).
     """
+    from .bottom import corners_arrays
+
     target = problem.target
     good = _winning_states(win, target)
-    corner = {s: _dyadic_down(float(fv[s])) for s in good}
-    pmin = min((q for row in problem.succ for d in row.values() for _, q in d), default=Fraction(1))
-    top = max(corner.values(), default=Fraction(0))
-    h = Fraction(math.ceil(top / pmin) + 1)
-    bad = {s for s in range(problem.n_states) if s not in good and s not in target}
-
-    def val(t):
-        if t in target:
-            return 0
-        return corner[t] if t in good else h
-
-    for _ in range(1000):
-        changed = False
-        for s in sorted(good):
-            best = None
-            for a, dist in problem.succ[s].items():
-                r = problem.cost[s][a] + sum(q * val(t) for t, q in dist)
-                if best is None or r < best:
-                    best = r
-            if best is not None and corner[s] > best:
-                corner[s] = Fraction(math.floor(best * (1 << SCALE_BITS)), 1 << SCALE_BITS)
-                changed = True
-        if not changed:
-            break
-    else:  # pragma: no cover - repair did not converge: fall back to zero corners
-        corner = dict.fromkeys(good, Fraction(0))
-        h = Fraction(0)
-    out = {s: v for s, v in corner.items() if v}
-    for s in bad:
-        if h:
-            out[s] = h
-    return out, h
+    sc = 1 << SCALE_BITS
+    # vectorised repair in integers (bottom.corners_arrays; Gauss-Seidel in Fractions was
+    # 8 s on RockSample[7,8])
+    K, h, ok = corners_arrays(problem, good, fv, SCALE_BITS)
+    if not ok:  # pragma: no cover - repair did not converge: fall back to zero corners
+        return {}, Fraction(0)
+    out = {s: Fraction(int(K[s]), sc) for s in sorted(good) if K[s]}
+    if h:
+        for s in range(problem.n_states):
+            if s not in good and s not in target:
+                out[s] = Fraction(h)
+    return out, Fraction(h)
 
 
 def _allowed_supports(m: _Model, win, deadline: float | None = None) -> list | None:
@@ -907,7 +898,7 @@ def improve_fsc(m: _Model, win, U: _Upper, roots: list, deadline: float | None =
         got = None
         for _fix in range(8):  # revert the nodes that got undefined or worse at their belief
             if not any(new[i] != old[i][0] for i in ids) or (
-                    _fix and deadline is not None and time.monotonic() > deadline):
+                    deadline is not None and time.monotonic() > deadline):
                 got = None
                 break
             got = _evaluate(m, U, new)
@@ -986,9 +977,14 @@ def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int]
             roots.append(z)
     i = 0
     rows = {}
+    def late():
+        return deadline is not None and time.monotonic() > deadline
+
     while i < len(pairs):
         n, s = pairs[i]
         i += 1
+        if (i & 1023) == 0 and late():
+            return None
         if s in target:
             continue
         _, a, nxt = nodes[n]
@@ -1032,6 +1028,8 @@ def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int]
         x[(n, s)] = _dyadic_up(float(av), 1e-7)
     if x is not None:
         for _ in range(20):
+            if late():
+                return None
             viol = []
             for p, (c, d) in rows.items():
                 r = c + sum(q * x[w] for w, q in d)
@@ -1045,7 +1043,7 @@ def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int]
         else:
             x = None
     if x is None:
-        if len(rows) > 3000:  # an exact dense solve of large components is out of reach
+        if len(rows) > 3000 or late():  # an exact dense solve of large components is out of reach
             return None
         try:
             x, _ = solve_rows(rows, list(rows))
@@ -1339,8 +1337,10 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     stats: dict = {}
     m = _Model(problem, win)
     good = _winning_states(win, problem.target)
-    fv = _float_corners(problem, good)
+    fv = _float_corners(problem, good, 5.0 if deadline is None else
+                        max(0.1, min(5.0, 0.1 * (deadline - time.monotonic()))))
     corners, _h = exact_corners(problem, win, fv)
+    stats["t_corners"] = round(time.monotonic() - start, 3)
     fv = np.array([float(corners.get(s, 0)) for s in range(problem.n_states)])
     base_sub = SubSolution(corners=dict(corners), points=[])
     best_lower = sum((pz * base_sub.value(dict(b)) for pz, b in problem.initial_beliefs),
@@ -1408,6 +1408,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     def left():
         return math.inf if deadline is None else max(0.0, deadline - time.monotonic())
 
+    stats["t_closure"] = round(time.monotonic() - start, 3)
     upper = _Upper(m)
     bottom = _Bottom(m, win, upper, fv)
     upper.bottom = bottom
@@ -1415,7 +1416,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     for kind in ("class", "support"):
         t_sup = time.monotonic()
         sdead = None if deadline is None else t_sup + (
-            0.05 * left() if kind == "class" else min(0.2 * left(), 10.0 + 0.05 * left()))
+            min(0.2 * left(), max(0.05 * left(), 5.0)) if kind == "class"
+            else min(0.2 * left(), 10.0 + 0.05 * left()))
         try:
             if kind == "class":
                 sup = class_supports(m, win)
@@ -1432,10 +1434,40 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                 "kind": kind, "supports": len(got[0].sup), "nodes": got[1].nnode,
                 "pairs": got[1].npair, "cycling": int(sum(1 for c in got[1].ctrl if len(c) > 1)),
                 "seconds": round(time.monotonic() - t_sup, 3)})
+    stats["t_bottom"] = round(time.monotonic() - start, 3)
     lower = _Lower(m, fv)
     search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
 
-    def certify(cdead):
+    # the measured cost of the exact checks: "upper": (s, nodes), "lower": [(s, points)]
+    # of the checks with points, "lower0": s with no points. With a time limit the search
+    # stops when the predicted cost of certifying what it has would reach the deadline.
+    ccost: dict = {"lower": []}
+
+    def est_upper() -> float:
+        t_u, n_u = ccost.get("upper", (0.0, 0))
+        return 1.3 * t_u * max(1.0, len(upper.nodes) / max(1, n_u)) + 0.25
+
+    def est_lower() -> float:
+        """Predicted seconds of the lower check for the current points: the last check's
+        time ×1.1 plus the new points at the slope of the line through the last two
+        measured checks (through the no-point check with one), ×1.3."""
+        t0l = ccost.get("lower0", 0.0)
+        ms = ccost["lower"]
+        n = lower.count
+        if not ms:
+            return 1.3 * (t0l + 0.02 * n)  # no measurement yet: a guess of 20 ms a point
+        t2, n2 = ms[-1]
+        per = max(0.0, t2 - t0l) / max(1, n2)
+        if len(ms) > 1 and ms[-2][1] < n2:
+            t1, n1 = ms[-2]
+            per = max(0.0, (t2 - t1) / (n2 - n1), 0.25 * per)
+        # re-checking the n2 points of the last check costs at most its time (the compiled
+        # integer rows are cached); the new points cost ``per`` each, with a 30 % margin
+        return 1.1 * t2 + 1.3 * per * max(0, n - n2)
+
+    def certify(udead, ldead, with_lower=True):
+        """Certify the current controller (until ``udead``) and, unless ``with_lower`` is
+        False, the points (until ``ldead``)."""
         nonlocal best_lower, best_upper, best_fsc, best_sub
         init = {}
         for _, b in search.roots:
@@ -1443,21 +1475,26 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             if j >= 0:
                 init[b.z] = j
         t0 = time.monotonic()
+        nn, npts = len(upper.nodes), lower.count
         if len(init) == len(search.roots):
-            udead = None if cdead is None else time.monotonic() + 0.5 * max(
-                0.0, cdead - time.monotonic())
             fsc = certify_upper(problem, upper.nodes, upper.alpha, init, m, udead)
             if fsc is not None:
                 hi = fsc.upper(problem)
                 if hi < best_upper:
                     best_upper, best_fsc = hi, fsc
         t1 = time.monotonic()
-        # the lower check gets its own 30 s even when the upper one used up cdead
-        sub = certify_lower(problem, win, m, corners, lower,
-                            None if cdead is None else max(cdead, time.monotonic() + 30))
+        ccost["upper"] = (t1 - t0, nn)
+        sub = None
+        if with_lower:
+            sub = certify_lower(problem, win, m, corners, lower, ldead)
+            t2 = time.monotonic()
+            if npts == 0:
+                ccost["lower0"] = t2 - t1
+            else:  # (a timed-out check: its time is a lower bound on the cost)
+                ccost["lower"].append((t2 - t1, npts))
         t2 = time.monotonic()
         stats.setdefault("certify", []).append((round(t1 - t0, 3), round(t2 - t1, 3),
-                                                lower.count, len(upper.nodes)))
+                                                npts if with_lower else 0, nn))
         if sub is not None:
             lo = sum((pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs), Fraction(0))
             if lo > best_lower:
@@ -1465,12 +1502,18 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         report(search.trials, best_lower, best_upper, True, len(best_sub.points),
                len(best_fsc.actions) if best_fsc else 0)
 
-    # first certification: bounded by a tenth of the remaining time (the corner lower
-    # bound and the bottom controller's upper bound, before any search)
-    certify(None if deadline is None else time.monotonic() + 0.1 * left())
+    # first certification: the bottom controller's upper bound, before any search. The
+    # lower check without points gives the corner bound (already best_lower); it is made
+    # for its fixed cost (building the integer model), measured for the schedule, unless
+    # less than 2 s are left
+    if deadline is None:
+        certify(None, None)
+    else:
+        certify(time.monotonic() + 0.5 * left(), deadline, left() > 2.0)
     stats["t_first_trial"] = round(time.monotonic() - start, 3)
     goal = 0.5
     chunk = 20.0
+    lower_done = False  # with a time limit: the last lower check has been made
     try:
         while True:
             crit = _crit(epsilon, mode, best_lower, best_upper)
@@ -1480,27 +1523,60 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             if reason == "interrupted":
                 break
             now = time.monotonic()
-            if deadline is not None and now > deadline:
-                reason = "time limit"
-                break
-            # search in growing chunks, certifying after each (anytime certified bounds)
-            # each chunk leaves a quarter of what remains for its certification (with a
-            # time limit the last certification ends by the deadline)
-            sdl = now + chunk if deadline is None else min(now + chunk,
-                                                           now + 0.75 * (deadline - now))
+            if deadline is not None and now + (est_upper() if lower_done else
+                                               est_upper() + est_lower()) + 0.5 > deadline:
+                if lower_done or now + est_upper() + 1.0 > deadline:
+                    reason = "time limit"
+                    break
+                lower_done = True  # no time for another lower check: improve the upper one
+            # search in growing chunks, certifying after each (anytime certified bounds).
+            # With a time limit: the first chunk is short (a fifth of what is left, so the
+            # first check measures the cost of certifying), and a chunk stops once the
+            # predicted cost of certifying its points would pass the deadline (that
+            # chunk's lower check is the last one; the time left after it goes to the
+            # search for the upper bound, checked alone)
+            if deadline is None:
+                sdl = now + chunk
+            elif lower_done:
+                sdl = deadline - est_upper() - 0.5
+            elif not ccost["lower"]:
+                sdl = min(now + chunk, now + 0.2 * (deadline - now))
+            else:
+                sdl = min(now + chunk, now + 0.75 * (deadline - now))
             chunk *= 2
             t0 = search.trials
-            search.run(sdl, progress, start, goal)
+            last = False
+            while True:
+                t_run = time.monotonic()
+                step = sdl if deadline is None else min(
+                    sdl, t_run + max(0.25, min(2.0, 0.05 * (deadline - t_run))))
+                search.run(step, progress, start, goal)
+                now2 = time.monotonic()
+                if deadline is not None and not lower_done and (
+                        now2 + est_upper() + est_lower() + 0.5 > deadline):
+                    # measured cost: this is the last lower check; a guess only: end the
+                    # chunk and measure (the check may still use up to the deadline)
+                    last = bool(ccost["lower"])
+                    break
+                if now2 >= sdl or now2 < step:  # chunk over, or the float goal is met
+                    break
             # policy iteration on the search nodes: half the chunk's time, and at most
-            # half of what is left before the deadline (the rest is for certification)
+            # half of what is left once the certification is paid for
             t1 = time.monotonic()
             idl = t1 + 0.5 * max(0.0, sdl - now)
+            if deadline is not None:
+                idl = min(idl, t1 + 0.5 * max(0.0, deadline - t1 - est_upper() - (
+                    0.0 if lower_done else est_lower())))
             stats.setdefault("improve", []).append(
-                improve_fsc(m, win, upper, search.roots, idl if deadline is None
-                            else min(idl, t1 + 0.5 * max(0.0, deadline - t1))))
-            lo, hi = search.bounds()
-            cd = time.monotonic() + max(30.0, chunk / 2)
-            certify(cd if deadline is None else min(deadline, cd))
+                improve_fsc(m, win, upper, search.roots, idl))
+            if deadline is None:
+                t2 = time.monotonic()
+                cd = t2 + max(30.0, chunk / 2)
+                certify(t2 + 0.5 * (cd - t2), max(cd, t2 + 30))  # the lower check: its own 30 s
+            else:
+                certify(deadline, deadline, not lower_done)
+            if last:
+                lower_done = True
             if search.trials == t0 and (deadline is None or time.monotonic() < sdl):
                 goal *= 0.5  # float target met but the exact one not: tighten
                 if goal < 1e-6:
