@@ -33,7 +33,7 @@ from fractions import Fraction
 import numpy as np
 
 _LIM = 1 << 62
-_DEBUG = False
+_DEBUG = bool(__import__("os").environ.get("SURECOST_DEBUG"))
 _DENSE = 40_000_000  # entries of a dense int64 lookup table (320 MB at most)
 
 
@@ -697,3 +697,494 @@ def certify_fsc(problem, m, nodes: list, alpha: list, init: dict, deadline: floa
     for k, xv in zip(keys.tolist(), X.tolist()):
         vals[(k // n, k % n)] = Fraction(xv, den)
     return vals
+
+
+# ---------------------------------------------------------------------------------------
+# The belief-anchor controller (a most-likely-state controller when every anchor is a
+# point belief).
+
+class AnchorCtl:
+    """A belief-anchor controller on full observation classes (floats; see
+    :func:`anchor_controller`).
+
+    Node k < K is anchor k: class ``z[k]``, belief ``bel[k]`` over the class states,
+    action ``act[k]``, successor ``nxt[k, z']`` (an anchor, or ``K + f`` for the fixed
+    node ``fixed_ids[f]`` of another controller; -1 where z' cannot follow), values
+    ``alpha[k]`` over the class states (``bad[k]``: no finite value).
+    """
+
+    def __init__(self, z, bel, act, nxt, alpha, bad, fixed_ids, stats):
+        self.z, self.bel, self.act, self.nxt = z, bel, act, nxt
+        self.alpha, self.bad, self.fixed_ids, self.stats = alpha, bad, fixed_ids, stats
+
+    @property
+    def nnode(self) -> int:
+        return len(self.z)
+
+
+class _AnchorChain:
+    """Pair chain (anchor node, class state) of an anchor controller; fixed nodes are
+    exits valued by their alpha vectors."""
+
+    def __init__(self, m, K, zk, act, nxt, fixed_alpha, dims):
+        self.K = K
+        size = np.array([dims[int(z)] for z in zk], dtype=np.int64)
+        self.off = np.concatenate([[0], np.cumsum(size)]).astype(np.int64)
+        N = self.N = int(self.off[-1])
+        c = np.zeros(N)
+        const = np.zeros(N)
+        src, dst, pr = [], [], []
+        key = zk.astype(np.int64) * (1 + int(act.max(initial=0))) + act
+        for g in np.unique(key).tolist():
+            G = np.nonzero(key == g)[0]
+            z, a = int(zk[G[0]]), int(act[G[0]])
+            cost, blocks = m.blocks(z, a)
+            d = len(cost)
+            rows = (self.off[G][:, None] + np.arange(d)[None, :]).ravel()
+            c[rows] = np.tile(cost, len(G))
+            coo = m.__dict__.setdefault("_coo", {})
+            for z2, (mm, _, _) in blocks.items():
+                cc = coo.get((z, a, z2))
+                if cc is None:
+                    cc = coo[(z, a, z2)] = mm.tocoo()
+                dest = nxt[G, z2]
+                if (dest < 0).any():
+                    raise RuntimeError("anchor controller: missing next node")
+                ia = dest < K
+                if ia.any():
+                    Ga, da = G[ia], dest[ia]
+                    src.append((self.off[Ga][:, None] + cc.row[None, :]).ravel())
+                    dst.append((self.off[da][:, None] + cc.col[None, :]).ravel())
+                    pr.append(np.tile(cc.data, len(Ga)))
+                for k, f in zip(G[~ia].tolist(), (dest[~ia] - K).tolist()):
+                    const[self.off[k]:self.off[k] + d] += mm @ fixed_alpha[f]
+            del d
+        cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dtype=dt))
+        self.src, self.dst, self.pr = cat(src, np.int64), cat(dst, np.int64), cat(pr, float)
+        self.c = c + const
+        out = np.bincount(self.src, weights=self.pr, minlength=N)
+        self.exitp = out < 1.0 - 1e-12
+
+    def bad(self) -> np.ndarray:
+        """Pairs without a finite value: those that can reach a pair that cannot reach T."""
+        ok = _reach_back(self.N, self.src, self.dst, self.exitp)
+        if ok.all():
+            return ~ok
+        return _reach_back(self.N, self.src, self.dst, ~ok)
+
+    def matrix(self, bad: np.ndarray):
+        """(good pair indices, I − P on the good pairs) — a good pair only reaches good ones."""
+        import scipy.sparse as sp
+
+        N = self.N
+        good = np.nonzero(~bad)[0]
+        gi = np.full(N, -1, dtype=np.int64)
+        gi[good] = np.arange(len(good))
+        e = ~bad[self.src]
+        P = sp.csr_matrix((self.pr[e], (gi[self.src[e]], gi[self.dst[e]])),
+                          shape=(len(good), len(good)))
+        return good, (sp.identity(len(good), format="csr") - P).tocsr()
+
+    def solve(self, bad: np.ndarray, x0=None, deadline=None) -> np.ndarray | None:
+        """Float values of the good pairs (inf on bad ones), or None."""
+        good, A = self.matrix(bad)
+        x = np.full(self.N, np.inf)
+        if not len(good):
+            return x
+        x0 = x0[good] if x0 is not None and np.isfinite(x0[good]).all() else None
+        sol = _lin_solve(A, self.c[good], x0, deadline)
+        if sol is None or (sol < -1e-9).any():
+            return None
+        x[good] = sol
+        return x
+
+    def occupancy(self, bad: np.ndarray, start: np.ndarray, deadline=None):
+        """Expected visits of every pair from the start distribution (zeros on bad pairs)."""
+        good, A = self.matrix(bad)
+        y = np.zeros(self.N)
+        if len(good):
+            sol = _lin_solve(A.T.tocsr(), start[good], None, deadline)
+            if sol is None:
+                return None
+            y[good] = np.maximum(sol, 0.0)
+        return y
+
+
+def _dot(u: np.ndarray, v: np.ndarray) -> float:
+    # not np.dot: a threaded BLAS dot on a loaded machine is 100× slower than this
+    return float(np.add.reduce(u * v))
+
+
+def _bicgstab(A, b: np.ndarray, x0, deadline, rtol: float = 1e-12, maxiter: int = 5000):
+    """Unpreconditioned BiCGSTAB (van der Vorst) on sparse A; None on breakdown or no
+    convergence. Raises :class:`Timeout` past the deadline."""
+    x = np.zeros_like(b) if x0 is None else np.array(x0, dtype=float)
+    r = b - A @ x
+    bn = math.sqrt(_dot(b, b)) or 1.0
+    rng = np.random.default_rng(0)
+    rh = r + 1e-3 * (math.sqrt(_dot(r, r) / max(1, len(r)))) * rng.standard_normal(len(r))
+    rho = alpha = omega = 1.0
+    v = np.zeros_like(b)
+    p = np.zeros_like(b)
+    for it in range(maxiter):
+        if math.sqrt(_dot(r, r)) <= rtol * bn:
+            return x
+        if (it & 15) == 15 and deadline is not None and time.monotonic() > deadline:
+            raise Timeout
+        rho1 = _dot(rh, r)
+        if rho1 == 0.0 or omega == 0.0:
+            return None
+        beta = (rho1 / rho) * (alpha / omega)
+        p = r + beta * (p - omega * v)
+        v = A @ p
+        den = _dot(rh, v)
+        if den == 0.0:
+            return None
+        alpha = rho1 / den
+        s = r - alpha * v
+        if math.sqrt(_dot(s, s)) <= rtol * bn:
+            return x + alpha * p
+        t = A @ s
+        tt = _dot(t, t)
+        if tt == 0.0:
+            return None
+        omega = _dot(t, s) / tt
+        x = x + alpha * p + omega * s
+        r = s - omega * t
+        rho = rho1
+    return None
+
+
+def _lin_solve(A, rhs: np.ndarray, x0, deadline) -> np.ndarray | None:
+    """Solve A x = rhs for A = I − P, P a proper substochastic matrix: BiCGSTAB from x0,
+    else the iteration x ← rhs + P x (converges), else (small systems) a sparse LU.
+    Raises :class:`Timeout` past the deadline."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spl
+
+    sol = _bicgstab(A, rhs, x0, deadline)
+    if sol is not None and np.isfinite(sol).all() and np.abs(A @ sol - rhs).max() <= 1e-8 * (
+            1 + float(np.abs(sol).max())):
+        return sol
+    if _DEBUG:
+        print("anchor solve: bicgstab failed", flush=True)
+    P = (sp.identity(A.shape[0], format="csr") - A).tocsr()
+    x = rhs.copy() if x0 is None else np.asarray(x0, dtype=float).copy()
+    for it in range(20000):
+        xn = rhs + P @ x
+        diff = float(np.abs(xn - x).max())
+        x = xn
+        if diff <= 1e-13 * (1 + float(np.abs(x).max())):
+            return x
+        if (it & 63) == 63 and deadline is not None and time.monotonic() > deadline:
+            raise Timeout
+    if A.shape[0] > 20000:
+        return None
+    with np.errstate(all="ignore"):
+        sol = np.atleast_1d(np.asarray(spl.spsolve(A.tocsc(), rhs)).ravel())
+    return sol if np.isfinite(sol).all() else None
+
+
+def _nearest(Y: np.ndarray, A: np.ndarray, An: np.ndarray, chunk: int = 2048) -> np.ndarray:
+    """Index of the row of A nearest (L2) to each row of Y (An = squared row norms of A)."""
+    out = np.zeros(len(Y), dtype=np.int64)
+    for k in range(0, len(Y), chunk):
+        S = Y[k:k + chunk] @ A.T
+        out[k:k + chunk] = np.argmin(An[None, :] - 2.0 * S, axis=1)
+    return out
+
+
+def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict | None = None,
+                      roots: list = (), max_pairs: int = 60_000, delta: float = 0.15,
+                      mix: float = 1e-3, rounds: int = 10, occupancy: bool = True,
+                      lam: float = 0.05) -> AnchorCtl | None:
+    """Return a proper belief-anchor controller on the non-target observation classes.
+
+    Anchors: the point belief of every non-target state (alone, this is a
+    *most-likely-state* controller) plus the beliefs met by following the controller from
+    the ``roots`` [(z, belief over class z)] — a belief farther than ``delta`` (L1) from
+    every anchor of its class becomes an anchor, within ``max_pairs`` Σ|class| and the
+    deadline. Anchor b plays the QMDP action argmin_a b·(c_a + P_a·corner) and moves,
+    on z', to the anchor nearest (L2) to the update of b_mix = (1 − mix)·b + mix·uniform
+    (so every observation the class can produce has a successor, and point anchors follow
+    the most likely successor state). The controller is evaluated on its pair chain
+    (node, state) over whole classes; nodes with pairs that cannot reach T switch to
+    their next QMDP action, then (when ``fixed`` {z: (node id, alpha over class z)} gives a
+    proper controller's nodes, e.g. the class controller) send every observation to the
+    fixed node. Then policy-improvement rounds at the anchors (the backup at b_mix over
+    all anchors and fixed nodes), kept while the value at the roots does not get worse.
+    Floats only: :func:`certify_fsc` re-checks whatever the search keeps.
+    """
+    t0 = time.monotonic()
+    zs = sorted(z for z in m.cls if z not in m.tobs)
+    if not zs:
+        return None
+    dims = {z: len(m.cls[z]) for z in m.cls}
+    nz = m.problem.n_obs
+    fixed = fixed or {}
+    fz = sorted(fixed)
+    fixed_ids = [fixed[z][0] for z in fz]
+    fixed_alpha = [np.asarray(fixed[z][1], dtype=float) for z in fz]
+    fidx = {z: i for i, z in enumerate(fz)}
+    # QMDP vectors Q[z] (d_z × na, inf where not enabled)
+    na = len(m.problem.actions)
+    Q = {}
+    cz = {z: np.where(np.isin(m.cls[z], list(m.target)), 0.0, corner[m.cls[z]]) for z in m.cls}
+    for z in zs:
+        q = np.full((dims[z], na), np.inf)
+        for a in m.enabled[z]:
+            cost, blocks = m.blocks(z, a)
+            v = cost.copy()
+            for z2, (mm, _, _) in blocks.items():
+                v += mm @ cz[z2]
+            q[:, a] = v
+        Q[z] = q
+    # anchors: point beliefs, then exploration from the roots
+    rows = {z: [np.eye(dims[z])[i] for i in range(dims[z])] for z in zs}
+    pairs = sum(dims[z] ** 2 for z in zs)
+    if pairs > max_pairs:
+        return None
+    queue = []
+    for z, x in roots:
+        if z in rows:
+            rows[z].append(np.asarray(x, dtype=float))
+            queue.append((z, len(rows[z]) - 1))
+            pairs += dims[z]
+    mats = {z: np.array(rows[z]) for z in zs}
+    head = 0
+    while head < len(queue) and pairs < max_pairs:
+        if deadline is not None and (head & 31) == 0 and time.monotonic() > deadline:
+            break
+        z, i = queue[head]
+        head += 1
+        b = rows[z][i]
+        a = int(np.argmin(b @ Q[z]))
+        _, blocks = m.blocks(z, a)
+        for z2, (_, mt, _) in blocks.items():
+            y = mt @ b
+            p = float(y.sum())
+            if p < 1e-9:
+                continue
+            y = y / p
+            A = mats[z2]
+            if np.abs(A - y[None, :]).sum(axis=1).min() > delta and pairs + dims[z2] <= max_pairs:
+                rows[z2].append(y)
+                mats[z2] = np.vstack([A, y[None, :]])
+                queue.append((z2, len(rows[z2]) - 1))
+                pairs += dims[z2]
+    # node layout: anchors grouped by class
+    zk = np.concatenate([np.full(len(rows[z]), z, dtype=np.int64) for z in zs])
+    first = {}
+    k = 0
+    for z in zs:
+        first[z] = k
+        k += len(rows[z])
+    K = k
+    bel = [r for z in zs for r in rows[z]]
+    norms = {z: (mats[z] ** 2).sum(axis=1) for z in zs}
+    bmix = {z: (1 - mix) * mats[z] + mix / dims[z] for z in zs}
+
+    def qmdp_rank():
+        out = np.zeros((K, na), dtype=np.int64)
+        for z in zs:
+            out[first[z]:first[z] + len(rows[z])] = np.argsort(mats[z] @ Q[z], axis=1,
+                                                               kind="stable")
+        return out
+
+    rank = qmdp_rank()
+    act = rank[:, 0].copy()
+    nxt = np.full((K, nz), -1, dtype=np.int64)
+
+    def set_next(nodes: np.ndarray) -> None:
+        """nxt of ``nodes`` for their current actions: the nearest anchor to b_mix's update."""
+        nodes = np.asarray(nodes, dtype=np.int64)
+        nxt[nodes] = -1
+        key = zk[nodes] * na + act[nodes]
+        for g in np.unique(key).tolist():
+            G = nodes[key == g]
+            z, a = int(zk[G[0]]), int(act[G[0]])
+            B = bmix[z][G - first[z]]
+            for z2, (_, mt, _) in m.blocks(z, a)[1].items():
+                Y = (mt @ B.T).T
+                Y /= Y.sum(axis=1, keepdims=True)
+                nxt[G, z2] = first[z2] + _nearest(Y, mats[z2], norms[z2])
+
+    set_next(np.arange(K))
+    stats = {"anchors": K, "points": sum(dims[z] for z in zs), "pairs": pairs,
+             "explored": head, "repaired": 0, "fallback": 0, "rounds": 0}
+    # properness: improper nodes move down their QMDP ranking, then fall back
+    tries = np.zeros(K, dtype=np.int64)
+    nen = np.array([len(m.enabled[int(z)]) for z in zk], dtype=np.int64)
+    while True:
+        ch = _AnchorChain(m, K, zk, act, nxt, fixed_alpha, dims)
+        bad = ch.bad()
+        if not bad.any():
+            break
+        owner = np.repeat(np.arange(K), np.diff(ch.off))
+        bn = np.unique(owner[bad])
+        if deadline is not None and time.monotonic() > deadline:
+            return None
+        tries[bn] += 1
+        mv = bn[tries[bn] < nen[bn]]
+        fb = bn[tries[bn] >= nen[bn]]
+        stats["repaired"] += len(mv)
+        if len(mv):
+            act[mv] = rank[mv, tries[mv]]
+            set_next(mv)
+        if len(fb):
+            fbz = [k for k in fb.tolist() if all(z2 in fidx for z2 in
+                                                 m.blocks(int(zk[k]), int(act[k]))[1])]
+            if len(fbz) < len(fb) and not len(mv):
+                return None  # improper without a fixed node to fall back to
+            for k in fbz:
+                for z2 in m.blocks(int(zk[k]), int(act[k]))[1]:
+                    nxt[k, z2] = K + fidx[z2]
+                tries[k] = -10 ** 9  # stays on the fixed nodes
+            stats["fallback"] += len(fbz)
+    try:
+        x = ch.solve(bad, None, deadline)
+    except Timeout:
+        return None
+    if x is None:
+        return None
+    stats["seconds_first"] = round(time.monotonic() - t0, 3)
+
+    def root_value(x):
+        v = 0.0
+        for z, r in roots:
+            if z not in first:
+                continue
+            lo = first[z]
+            n = len(rows[z])
+            al = x[ch.off[lo]:ch.off[lo + n]].reshape(n, dims[z])
+            best = float((al @ r).min())
+            for f, zf in enumerate(fz):
+                if zf == z:
+                    best = min(best, float(fixed_alpha[f] @ r))
+            v += best
+        return v
+
+    stats["root_first"] = root_value(x)
+    cur = stats["root_first"]
+    for _ in range(rounds):
+        if deadline is not None and time.monotonic() > deadline:
+            break
+        # the backup of every anchor over all anchors and fixed nodes, at the distribution
+        # of the states the controller visits the node with from the roots (occupancy),
+        # mixed with the anchor's own b_mix (b_mix alone at nodes not visited)
+        al = {z: x[ch.off[first[z]]:ch.off[first[z] + len(rows[z])]].reshape(
+            len(rows[z]), dims[z]) for z in zs}
+        cand = {z: (np.vstack([al[z]] + ([fixed_alpha[fidx[z]][None, :]] if z in fidx else [])))
+                for z in zs}
+        W = dict(bmix)
+        if occupancy and roots:
+            start = np.zeros(ch.N)
+            for z, r in roots:
+                if z in first:
+                    k0 = first[z] + int(np.argmin(al[z] @ r))
+                    start[ch.off[k0]:ch.off[k0 + 1]] += r
+            try:
+                occ = ch.occupancy(bad, start, deadline)
+            except Timeout:
+                break
+            if occ is not None:
+                for z in zs:
+                    o = occ[ch.off[first[z]]:ch.off[first[z] + len(rows[z])]].reshape(
+                        len(rows[z]), dims[z])
+                    tot = o.sum(axis=1, keepdims=True)
+                    vis = tot > 1e-9
+                    W[z] = np.where(vis, (1 - lam) * o / np.where(vis, tot, 1.0) + lam * bmix[z],
+                                    bmix[z])
+        best_q = np.concatenate([(W[z] * al[z]).sum(axis=1) for z in zs])
+        new_act = act.copy()
+        new_nxt = nxt.copy()
+        changed = np.zeros(K, dtype=bool)
+        for z in zs:
+            lo, n = first[z], len(rows[z])
+            B = W[z]
+            for a in m.enabled[z]:
+                cost, blocks = m.blocks(z, a)
+                q = B @ cost
+                choice = {}
+                for z2, (_, mt, _) in blocks.items():
+                    Y = (mt @ B.T).T  # unnormalised: P(z2)·b'
+                    V = Y @ cand[z2].T
+                    j = np.argmin(V, axis=1)
+                    q = q + V[np.arange(n), j]
+                    nf = len(rows[z2])
+                    choice[z2] = np.where(j < nf, first[z2] + j, K + fidx.get(z2, 0))
+                better = q < best_q[lo:lo + n] - 1e-9 * (1 + np.abs(best_q[lo:lo + n]))
+                if better.any():
+                    idx = lo + np.nonzero(better)[0]
+                    best_q[idx] = q[better]
+                    new_act[idx] = a
+                    new_nxt[idx] = -1
+                    for z2, ch2 in choice.items():
+                        new_nxt[idx, z2] = ch2[better]
+                    changed[idx] = True
+        if _DEBUG:
+            print("anchor round: candidates", int(changed.sum()), flush=True)
+        if not changed.any():
+            break
+        for _fix in range(30):  # revert the changed nodes on pairs that cannot reach T
+            ch2 = _AnchorChain(m, K, zk, new_act, new_nxt, fixed_alpha, dims)
+            core = ~_reach_back(ch2.N, ch2.src, ch2.dst, ch2.exitp)
+            if not core.any():
+                break
+            owner = np.repeat(np.arange(K), np.diff(ch2.off))
+            bn = np.unique(owner[core])
+            rv = bn[changed[bn]]
+            if _DEBUG:
+                print("anchor fix", _fix, int(core.sum()), len(bn), len(rv), flush=True)
+            if not len(rv):
+                break
+            new_act[rv] = act[rv]
+            new_nxt[rv] = nxt[rv]
+            changed[rv] = False
+        bad2 = ch2.bad()
+        if _DEBUG:
+            print("anchor round: changed", int(changed.sum()), "bad", int(bad2.sum()), flush=True)
+        if bad2.any() or not changed.any():
+            break
+        try:
+            x2 = ch2.solve(bad2, x, deadline)
+        except Timeout:
+            break
+        if x2 is None:
+            break
+        v2 = root_value(x2)
+        if _DEBUG:
+            print("anchor round", stats["rounds"], int(changed.sum()), cur, v2, flush=True)
+        if v2 > cur + 1e-9 * (1 + abs(cur)):
+            break
+        act, nxt, ch, x, bad = new_act, new_nxt, ch2, x2, bad2
+        stats["rounds"] += 1
+        done = v2 > cur * (1 - 1e-4)
+        cur = v2
+        if done:
+            break
+    stats["root"] = cur
+    stats["seconds"] = round(time.monotonic() - t0, 3)
+    alpha = [x[ch.off[k]:ch.off[k + 1]].copy() for k in range(K)]
+    badm = [bad[ch.off[k]:ch.off[k + 1]].copy() for k in range(K)]
+    return AnchorCtl(zk, bel, act, nxt, alpha, badm, fixed_ids, stats)
+
+
+def preload_anchor(bottom, ctl: AnchorCtl) -> None:
+    """Add an anchor controller's nodes to ``bottom.upper`` (bottom nodes)."""
+    up = bottom.upper
+    base = len(up.nodes)
+    K = ctl.nnode
+    for k in range(K):
+        z = int(ctl.z[k])
+        nx = {}
+        for z2 in np.nonzero(ctl.nxt[k] >= 0)[0].tolist():
+            j = int(ctl.nxt[k, z2])
+            nx[int(z2)] = base + j if j < K else int(ctl.fixed_ids[j - K])
+        alpha, bad = ctl.alpha[k], ctl.bad[k]
+        up.nodes.append((z, int(ctl.act[k]), nx))
+        up.alpha.append((np.where(bad, 0.0, alpha), bad))
+        up.val[z].add(np.where(bad, 0.0, alpha))
+        up.bad[z].add(bad.astype(float))
+        up.ids[z].append(base + k)
+    bottom.preloaded = True

@@ -1327,6 +1327,31 @@ def _crit(eps: Fraction, mode: str, lo, hi) -> str | None:
     return None
 
 
+def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stats: dict,
+                   adead: float | None) -> None:
+    """Add the belief-anchor bottom controller (``bottom.anchor_controller``) when it is
+    built in time; its fixed (fallback) nodes are the class controller's full-class nodes."""
+    from .bottom import anchor_controller, preload_anchor
+
+    t0 = time.monotonic()
+    up = bottom.upper
+    fixed = {}
+    for u, i in bottom.node_of.items():
+        z, _, _ = up.nodes[i]
+        al, bad = up.alpha[i]
+        if len(u) == len(m.cls[z]) and not bad.any() and z not in fixed:
+            fixed[z] = (i, al)
+    try:
+        ctl = anchor_controller(m, fv, adead, fixed, [(b.z, b.x) for _, b in roots])
+    except RuntimeError:
+        ctl = None
+    if ctl is not None:
+        preload_anchor(bottom, ctl)
+        stats["bottom"].append({"kind": "anchor", "nodes": ctl.nnode,
+                                "seconds": round(time.monotonic() - t0, 3),
+                                **{k: v for k, v in ctl.stats.items() if k != "seconds"}})
+
+
 def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: float | None = None,
            progress=None, start: float | None = None, closure: bool = True,
            closure_beliefs: int = 20000, max_depth: int = 250) -> BoundsResult:
@@ -1434,6 +1459,11 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                 "seconds": round(time.monotonic() - t_sup, 3)})
     lower = _Lower(m, fv)
     search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
+    # the belief-anchor controller (bottom.anchor_controller: follows the belief through
+    # anchors, falls back to the class controller's nodes): when the class controller exists
+    if any(b["kind"] == "class" for b in stats["bottom"]):
+        _anchor_bottom(m, bottom, fv, search.roots, stats,
+                       None if deadline is None else time.monotonic() + 0.2 * left())
 
     def certify(cdead):
         nonlocal best_lower, best_upper, best_fsc, best_sub
