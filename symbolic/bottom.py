@@ -785,14 +785,14 @@ class _AnchorChain:
                           shape=(len(good), len(good)))
         return good, (sp.identity(len(good), format="csr") - P).tocsr()
 
-    def solve(self, bad: np.ndarray, x0=None, deadline=None) -> np.ndarray | None:
+    def solve(self, bad: np.ndarray, x0=None, deadline=None, maxiter: int = 5000):
         """Float values of the good pairs (inf on bad ones), or None."""
         good, A = self.matrix(bad)
         x = np.full(self.N, np.inf)
         if not len(good):
             return x
         x0 = x0[good] if x0 is not None and np.isfinite(x0[good]).all() else None
-        sol = _lin_solve(A, self.c[good], x0, deadline)
+        sol = _lin_solve(A, self.c[good], x0, deadline, maxiter)
         if sol is None or (sol < -1e-9).any():
             return None
         x[good] = sol
@@ -828,6 +828,8 @@ def _bicgstab(A, b: np.ndarray, x0, deadline, rtol: float = 1e-12, maxiter: int 
     p = np.zeros_like(b)
     for it in range(maxiter):
         if math.sqrt(_dot(r, r)) <= rtol * bn:
+            if _DEBUG:
+                print("bicgstab iterations", it, len(b), flush=True)
             return x
         if (it & 15) == 15 and deadline is not None and time.monotonic() > deadline:
             raise Timeout
@@ -855,19 +857,21 @@ def _bicgstab(A, b: np.ndarray, x0, deadline, rtol: float = 1e-12, maxiter: int 
     return None
 
 
-def _lin_solve(A, rhs: np.ndarray, x0, deadline) -> np.ndarray | None:
+def _lin_solve(A, rhs: np.ndarray, x0, deadline, maxiter: int = 5000) -> np.ndarray | None:
     """Solve A x = rhs for A = I − P, P a proper substochastic matrix: BiCGSTAB from x0,
     else the iteration x ← rhs + P x (converges), else (small systems) a sparse LU.
     Raises :class:`Timeout` past the deadline."""
     import scipy.sparse as sp
     import scipy.sparse.linalg as spl
 
-    sol = _bicgstab(A, rhs, x0, deadline)
+    sol = _bicgstab(A, rhs, x0, deadline, maxiter=maxiter)
     if sol is not None and np.isfinite(sol).all() and np.abs(A @ sol - rhs).max() <= 1e-8 * (
             1 + float(np.abs(sol).max())):
         return sol
     if _DEBUG:
         print("anchor solve: bicgstab failed", flush=True)
+    if maxiter < 5000:
+        return None  # a bounded attempt
     P = (sp.identity(A.shape[0], format="csr") - A).tocsr()
     x = rhs.copy() if x0 is None else np.asarray(x0, dtype=float).copy()
     for it in range(20000):
@@ -897,7 +901,8 @@ def _nearest(Y: np.ndarray, A: np.ndarray, An: np.ndarray, chunk: int = 2048) ->
 def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict | None = None,
                       roots: list = (), max_pairs: int = 60_000, delta: float = 0.15,
                       mix: float = 1e-3, rounds: int = 10, occupancy: bool = True,
-                      lam: float = 0.05) -> AnchorCtl | None:
+                      lam: float = 0.05, points: bool | None = None,
+                      start: str = "auto", hard: float | None = None) -> AnchorCtl | None:
     """Return a proper belief-anchor controller on the non-target observation classes.
 
     Anchors: the point belief of every non-target state (alone, this is a
@@ -940,8 +945,14 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             q[:, a] = v
         Q[z] = q
     # anchors: point beliefs, then exploration from the roots
-    rows = {z: [np.eye(dims[z])[i] for i in range(dims[z])] for z in zs}
-    pairs = sum(dims[z] ** 2 for z in zs)
+    if points is None:
+        points = sum(dims[z] ** 2 for z in zs) <= 0.7 * max_pairs
+    if points:
+        rows = {z: [np.eye(dims[z])[i] for i in range(dims[z])] for z in zs}
+        pairs = sum(dims[z] ** 2 for z in zs)
+    else:  # one anchor per class to start with: the uniform belief
+        rows = {z: [np.full(dims[z], 1.0 / dims[z])] for z in zs}
+        pairs = sum(dims[z] for z in zs)
     if pairs > max_pairs:
         return None
     queue = []
@@ -1010,46 +1021,90 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
                 nxt[G, z2] = first[z2] + _nearest(Y, mats[z2], norms[z2])
 
     set_next(np.arange(K))
-    stats = {"anchors": K, "points": sum(dims[z] for z in zs), "pairs": pairs,
+    qmdp_nxt = nxt.copy()
+    stats = {"anchors": K, "points": sum(dims[z] for z in zs) if points else 0, "pairs": pairs,
              "explored": head, "repaired": 0, "fallback": 0, "rounds": 0}
-    # properness: improper nodes move down their QMDP ranking, then fall back
-    tries = np.zeros(K, dtype=np.int64)
     nen = np.array([len(m.enabled[int(z)]) for z in zk], dtype=np.int64)
-    while True:
+
+    def repair():
+        """Make the pair chain proper: improper nodes move down their QMDP ranking, then
+        send every observation to the fixed nodes. Returns (chain, bad) or None."""
+        tries = np.zeros(K, dtype=np.int64)
+        while True:
+            ch = _AnchorChain(m, K, zk, act, nxt, fixed_alpha, dims)
+            bad = ch.bad()
+            if not bad.any():
+                return ch, bad
+            owner = np.repeat(np.arange(K), np.diff(ch.off))
+            bn = np.unique(owner[bad])
+            if deadline is not None and time.monotonic() > deadline:
+                return None
+            tries[bn] += 1
+            mv = bn[tries[bn] < nen[bn]]
+            fb = bn[tries[bn] >= nen[bn]]
+            stats["repaired"] += len(mv)
+            if len(mv):
+                act[mv] = rank[mv, tries[mv]]
+                set_next(mv)
+            if len(fb):
+                fbz = [k for k in fb.tolist() if all(z2 in fidx for z2 in
+                                                     m.blocks(int(zk[k]), int(act[k]))[1])]
+                if len(fbz) < len(fb) and not len(mv):
+                    return None  # improper without a fixed node to fall back to
+                for k in fbz:
+                    for z2 in m.blocks(int(zk[k]), int(act[k]))[1]:
+                        nxt[k, z2] = K + fidx[z2]
+                    tries[k] = -10 ** 9  # stays on the fixed nodes
+                stats["fallback"] += len(fbz)
+
+    x = None
+    can_fix = all(z in fidx for z in zs)
+    if start in ("qmdp", "auto") or not can_fix:
+        # the QMDP controller (nearest-anchor transitions); under "auto" only when its
+        # chain converges fast (a slow one has huge values: start from the fixed nodes)
+        got = repair()
+        if got is not None:
+            ch, bad = got
+            try:  # under "auto" a bounded attempt: a slowly converging chain has huge values
+                x = ch.solve(bad, None, deadline, maxiter=150 if start == "auto" and can_fix
+                             else 5000)
+            except Timeout:
+                x = None
+        stats["start"] = "qmdp"
+        if x is not None and start == "auto" and can_fix and roots:
+            # keep it unless the fixed nodes are better at the roots
+            vq = vf = 0.0
+            for z, r in roots:
+                if z in first:
+                    lo, n = first[z], len(rows[z])
+                    vq += float((x[ch.off[lo]:ch.off[lo + n]].reshape(n, dims[z]) @ r).min())
+                if z in fidx:
+                    vf += float(fixed_alpha[fidx[z]] @ r)
+            if vq > vf:
+                x = None
+                stats["qmdp_root"] = vq
+    if x is None and can_fix:
+        # the one-step controller: QMDP action, then the fixed nodes (no solve needed);
+        # the improvement rounds bring the anchors in
+        act[:] = rank[:, 0]
+        nxt[:] = qmdp_nxt
+        sel = nxt >= 0
+        nxt[sel] = K + np.array([fidx.get(int(z2), 0) for z2 in range(nz)],
+                                dtype=np.int64)[np.nonzero(sel)[1]]
         ch = _AnchorChain(m, K, zk, act, nxt, fixed_alpha, dims)
         bad = ch.bad()
-        if not bad.any():
-            break
-        owner = np.repeat(np.arange(K), np.diff(ch.off))
-        bn = np.unique(owner[bad])
-        if deadline is not None and time.monotonic() > deadline:
-            return None
-        tries[bn] += 1
-        mv = bn[tries[bn] < nen[bn]]
-        fb = bn[tries[bn] >= nen[bn]]
-        stats["repaired"] += len(mv)
-        if len(mv):
-            act[mv] = rank[mv, tries[mv]]
-            set_next(mv)
-        if len(fb):
-            fbz = [k for k in fb.tolist() if all(z2 in fidx for z2 in
-                                                 m.blocks(int(zk[k]), int(act[k]))[1])]
-            if len(fbz) < len(fb) and not len(mv):
-                return None  # improper without a fixed node to fall back to
-            for k in fbz:
-                for z2 in m.blocks(int(zk[k]), int(act[k]))[1]:
-                    nxt[k, z2] = K + fidx[z2]
-                tries[k] = -10 ** 9  # stays on the fixed nodes
-            stats["fallback"] += len(fbz)
-    try:
-        x = ch.solve(bad, None, deadline)
-    except Timeout:
-        return None
+        try:
+            x = ch.solve(bad, None, deadline)
+        except Timeout:
+            x = None
+        stats["start"] = "fixed"
     if x is None:
         return None
+    ch0 = ch
     stats["seconds_first"] = round(time.monotonic() - t0, 3)
 
-    def root_value(x):
+    def root_value(x, ch=None):
+        ch = ch if ch is not None else ch0
         v = 0.0
         for z, r in roots:
             if z not in first:
@@ -1057,18 +1112,56 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             lo = first[z]
             n = len(rows[z])
             al = x[ch.off[lo]:ch.off[lo + n]].reshape(n, dims[z])
-            best = float((al @ r).min())
-            for f, zf in enumerate(fz):
-                if zf == z:
-                    best = min(best, float(fixed_alpha[f] @ r))
-            v += best
+            v += float((al @ r).min())  # the anchors' own value (the fixed nodes aside)
         return v
 
     stats["root_first"] = root_value(x)
     cur = stats["root_first"]
+    new_act = new_nxt = None
+
+    def _trial(ids):
+        """The controller with the candidate changes of ``ids`` (minus the nodes left on
+        pairs that cannot reach T), evaluated: (act, nxt, chain, x, bad, #changed) or None."""
+        t_act, t_nxt = act.copy(), nxt.copy()
+        t_act[ids] = new_act[ids]
+        t_nxt[ids] = new_nxt[ids]
+        on = np.zeros(K, dtype=bool)
+        on[ids] = True
+        for _fix in range(30):  # revert the changed nodes on pairs that cannot reach T
+            ch2 = _AnchorChain(m, K, zk, t_act, t_nxt, fixed_alpha, dims)
+            core = ~_reach_back(ch2.N, ch2.src, ch2.dst, ch2.exitp)
+            if not core.any():
+                break
+            owner = np.repeat(np.arange(K), np.diff(ch2.off))
+            bn = np.unique(owner[core])
+            rv = bn[on[bn]]
+            if not len(rv):
+                return None
+            t_act[rv] = act[rv]
+            t_nxt[rv] = nxt[rv]
+            on[rv] = False
+        else:
+            return None
+        if not on.any():
+            return None
+        bad2 = ch2.bad()
+        if bad2.any():
+            return None
+        try:
+            x2 = ch2.solve(bad2, x, deadline)
+        except Timeout:
+            return None
+        if x2 is None:
+            return None
+        return t_act, t_nxt, ch2, x2, bad2, int(on.sum())
+    soft, deadline = deadline, (hard if hard is not None else deadline)
+    last_gain = 1.0
     for _ in range(rounds):
-        if deadline is not None and time.monotonic() > deadline:
+        now = time.monotonic()
+        if deadline is not None and now > deadline:
             break
+        if soft is not None and now > soft and last_gain < 0.05:
+            break  # past the soft deadline: go on only while rounds gain ≥ 5 %
         # the backup of every anchor over all anchors and fixed nodes, at the distribution
         # of the states the controller visits the node with from the roots (occupancy),
         # mixed with the anchor's own b_mix (b_mix alone at nodes not visited)
@@ -1077,14 +1170,15 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         cand = {z: (np.vstack([al[z]] + ([fixed_alpha[fidx[z]][None, :]] if z in fidx else [])))
                 for z in zs}
         W = dict(bmix)
+        mass = np.zeros(K)
         if occupancy and roots:
-            start = np.zeros(ch.N)
+            st0 = np.zeros(ch.N)
             for z, r in roots:
                 if z in first:
                     k0 = first[z] + int(np.argmin(al[z] @ r))
-                    start[ch.off[k0]:ch.off[k0 + 1]] += r
+                    st0[ch.off[k0]:ch.off[k0 + 1]] += r
             try:
-                occ = ch.occupancy(bad, start, deadline)
+                occ = ch.occupancy(bad, st0, deadline)
             except Timeout:
                 break
             if occ is not None:
@@ -1092,10 +1186,12 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
                     o = occ[ch.off[first[z]]:ch.off[first[z] + len(rows[z])]].reshape(
                         len(rows[z]), dims[z])
                     tot = o.sum(axis=1, keepdims=True)
+                    mass[first[z]:first[z] + len(rows[z])] = tot[:, 0]
                     vis = tot > 1e-9
                     W[z] = np.where(vis, (1 - lam) * o / np.where(vis, tot, 1.0) + lam * bmix[z],
                                     bmix[z])
         best_q = np.concatenate([(W[z] * al[z]).sum(axis=1) for z in zs])
+        best_q0 = best_q.copy()
         new_act = act.copy()
         new_nxt = nxt.copy()
         changed = np.zeros(K, dtype=bool)
@@ -1126,40 +1222,30 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             print("anchor round: candidates", int(changed.sum()), flush=True)
         if not changed.any():
             break
-        for _fix in range(30):  # revert the changed nodes on pairs that cannot reach T
-            ch2 = _AnchorChain(m, K, zk, new_act, new_nxt, fixed_alpha, dims)
-            core = ~_reach_back(ch2.N, ch2.src, ch2.dst, ch2.exitp)
-            if not core.any():
+        gain = (best_q0 - best_q) * (mass + 1e-12)
+        accepted = False
+        for frac in (1.0, 0.5, 0.2):  # all the changes; when worse, those that gain most
+            if deadline is not None and time.monotonic() > deadline:
                 break
-            owner = np.repeat(np.arange(K), np.diff(ch2.off))
-            bn = np.unique(owner[core])
-            rv = bn[changed[bn]]
+            ids = np.nonzero(changed)[0]
+            if frac < 1.0:
+                ids = ids[np.argsort(-gain[ids], kind="stable")[:max(1, int(frac * len(ids)))]]
+            got = _trial(ids)
+            if got is None:
+                continue
+            t_act, t_nxt, ch2, x2, bad2, nchg = got
+            v2 = root_value(x2, ch2)
             if _DEBUG:
-                print("anchor fix", _fix, int(core.sum()), len(bn), len(rv), flush=True)
-            if not len(rv):
+                print("anchor round", stats["rounds"], frac, nchg, cur, v2, flush=True)
+            if v2 <= cur + 1e-9 * (1 + abs(cur)):
+                accepted = True
                 break
-            new_act[rv] = act[rv]
-            new_nxt[rv] = nxt[rv]
-            changed[rv] = False
-        bad2 = ch2.bad()
-        if _DEBUG:
-            print("anchor round: changed", int(changed.sum()), "bad", int(bad2.sum()), flush=True)
-        if bad2.any() or not changed.any():
+        if not accepted:
             break
-        try:
-            x2 = ch2.solve(bad2, x, deadline)
-        except Timeout:
-            break
-        if x2 is None:
-            break
-        v2 = root_value(x2)
-        if _DEBUG:
-            print("anchor round", stats["rounds"], int(changed.sum()), cur, v2, flush=True)
-        if v2 > cur + 1e-9 * (1 + abs(cur)):
-            break
-        act, nxt, ch, x, bad = new_act, new_nxt, ch2, x2, bad2
+        act, nxt, ch, x, bad = t_act, t_nxt, ch2, x2, bad2
         stats["rounds"] += 1
         done = v2 > cur * (1 - 1e-4)
+        last_gain = (cur - v2) / max(cur, 1e-300)
         cur = v2
         if done:
             break

@@ -56,6 +56,7 @@ import numpy as np
 from .evidence import FSC, SubSolution
 
 SCALE_BITS = 30  # dyadic grid of rounded values and beliefs
+ANCHOR = True  # build the belief-anchor bottom controller (stage 1); False: A/B runs
 _BIG = 1e300
 
 
@@ -1328,7 +1329,7 @@ def _crit(eps: Fraction, mode: str, lo, hi) -> str | None:
 
 
 def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stats: dict,
-                   adead: float | None) -> None:
+                   adead: float | None, hard: float | None = None) -> None:
     """Add the belief-anchor bottom controller (``bottom.anchor_controller``) when it is
     built in time; its fixed (fallback) nodes are the class controller's full-class nodes."""
     from .bottom import anchor_controller, preload_anchor
@@ -1342,10 +1343,15 @@ def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stat
         if len(u) == len(m.cls[z]) and not bad.any() and z not in fixed:
             fixed[z] = (i, al)
     try:
-        ctl = anchor_controller(m, fv, adead, fixed, [(b.z, b.x) for _, b in roots])
+        ctl = anchor_controller(m, fv, adead, fixed, [(b.z, b.x) for _, b in roots], hard=hard)
     except RuntimeError:
         ctl = None
-    if ctl is not None:
+    before = sum(up.best(b)[0] for _, b in roots)
+    if ctl is not None and ctl.stats.get("root", math.inf) >= before:
+        stats["bottom"].append({"kind": "anchor (unused: not better at the roots)",
+                                "root": ctl.stats.get("root"), "before": before,
+                                "seconds": round(time.monotonic() - t0, 3)})
+    elif ctl is not None:
         preload_anchor(bottom, ctl)
         stats["bottom"].append({"kind": "anchor", "nodes": ctl.nnode,
                                 "seconds": round(time.monotonic() - t0, 3),
@@ -1461,9 +1467,11 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
     # the belief-anchor controller (bottom.anchor_controller: follows the belief through
     # anchors, falls back to the class controller's nodes): when the class controller exists
-    if any(b["kind"] == "class" for b in stats["bottom"]):
+    if ANCHOR and any(b["kind"] == "class" for b in stats["bottom"]):
+        now = time.monotonic()
         _anchor_bottom(m, bottom, fv, search.roots, stats,
-                       None if deadline is None else time.monotonic() + 0.2 * left())
+                       None if deadline is None else now + 0.25 * left(),
+                       None if deadline is None else now + 0.45 * left())
 
     def certify(cdead):
         nonlocal best_lower, best_upper, best_fsc, best_sub
@@ -1474,8 +1482,10 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                 init[b.z] = j
         t0 = time.monotonic()
         if len(init) == len(search.roots):
-            udead = None if cdead is None else time.monotonic() + 0.5 * max(
-                0.0, cdead - time.monotonic())
+            # at least 5 s (the lower check below gets its own 30 s): past the deadline the
+            # search's last nodes would otherwise never be certified
+            udead = None if cdead is None else time.monotonic() + max(5.0, 0.5 * max(
+                0.0, cdead - time.monotonic()))
             fsc = certify_upper(problem, upper.nodes, upper.alpha, init, m, udead)
             if fsc is not None:
                 hi = fsc.upper(problem)
