@@ -1,6 +1,6 @@
-"""Vectorised helpers of ``solve --method bounds``: the bottom controller and the exact FSC check.
+"""Vectorised helpers of ``solve --method bounds``: the bottom controllers and the exact FSC check.
 
-Two pieces, both on numpy/scipy arrays built once per model (:class:`Kit`):
+The pieces, all on numpy/scipy arrays built once per model (:class:`Kit`):
 
 * :func:`support_controller` — a proper support-based bottom controller (stage 1 of
   ``bounds.py``). Node (U, j) plays ``ctrl[U][j]`` and moves to (U', (j+1) mod |ctrl[U']|)
@@ -11,6 +11,12 @@ Two pieces, both on numpy/scipy arrays built once per model (:class:`Kit`):
   improvement rounds (a support switches to one action when that lowers Σ_s Q and the
   chain stays proper). Floats only: the controller's value is re-checked exactly by
   :func:`certify_fsc`.
+* :func:`anchor_controller` — a belief-anchor bottom controller on whole observation
+  classes (point anchors alone: a most-likely-state controller; plus beliefs met from the
+  roots): QMDP action, next = the anchor nearest to the updated anchor belief; evaluated
+  on its (node, state) pair chain in floats, improper nodes repaired (next QMDP action,
+  then the class controller's nodes), then occupancy-weighted policy-improvement rounds.
+  Floats only, like the others: the search keeps what helps, :func:`certify_fsc` checks.
 * :func:`certify_fsc` — the exact check of a finite-state controller (stage 3): the
   product chain on the reachable (node, state) pairs is built with array operations, the
   graph check (every reachable pair reaches T) is a backward BFS, and the float values
@@ -33,7 +39,7 @@ from fractions import Fraction
 import numpy as np
 
 _LIM = 1 << 62
-_DEBUG = bool(__import__("os").environ.get("SURECOST_DEBUG"))
+_DEBUG = False
 _DENSE = 40_000_000  # entries of a dense int64 lookup table (320 MB at most)
 
 

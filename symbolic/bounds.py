@@ -12,7 +12,10 @@ Three stages, the first two in floats (numpy), the last one exact:
    support reachable under Allow, next = the support update; one action per support,
    ranked by the corner values or by the uniform σ_allow's values, cycling through
    Allow(U) where no single action keeps the pair chain proper; then greedy improvement
-   rounds). Each stage has its own share of the time limit.
+   rounds). When the class controller exists, the *belief-anchor controller*
+   (``bottom.anchor_controller``: nodes = anchor beliefs per class, QMDP actions,
+   nearest-anchor transitions, improvement rounds; falls back to the class nodes) is
+   added when it is better at the roots. Each stage has its own share of the time limit.
 2. **Point-based search** (HSVI / Goal-HSVI, reversed for costs). The lower bound is the
    sawtooth L_saw over belief points with the corners (exactly
    :meth:`evidence.SubSolution.value`); the upper bound is min_n b·α_n over the nodes of a

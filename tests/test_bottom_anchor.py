@@ -1,0 +1,164 @@
+"""``bottom.anchor_controller``: the belief-anchor (most-likely-state) bottom controller.
+
+Its controller is checked like every other one: the nodes go through the exact product
+chain check (``certify_upper``), and the resulting FSC is re-verified with the
+independent verifier ``check_fsc`` of ``test_bounds_core`` (written from ``evidence.py``).
+A certified controller value is an upper bound on the optimum, so it can never be below
+the paper's certified lower bound.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+from fractions import Fraction as F
+from pathlib import Path
+
+import numpy as np
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as hst
+
+from surecost import api
+from surecost.grammar.explicit import make_problem, tabular
+from surecost.grammar.properties import Property
+from surecost.symbolic import bottom as BT
+from surecost.symbolic.bounds import (_Bottom, _Lower, _Model, _Search, _Upper, bounds,
+                                      _float_corners, _winning_states, certify_upper)
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_bounds_core import _win, check_fsc  # noqa: E402
+from test_solve_core import small_pomdps  # noqa: E402
+
+
+def noisy_tiger(p_right: str = "17/20", wrong: int = 20):
+    """Tiger behind the left (L) or right (R) door; ``listen`` (cost 1) hears the correct
+    side with probability ``p_right``; opening the tiger's door costs ``wrong`` and keeps
+    the tiger; opening the other one reaches T. Observations are refined onto states:
+    0 start, 1 (L, heard L), 2 (L, heard R), 3 (R, heard L), 4 (R, heard R), 5 T."""
+    q = F(p_right)
+    hear_l = {1: q, 2: 1 - q}
+    hear_r = {3: 1 - q, 4: q}
+    tr, cost = {}, {}
+    for a in ("listen", "openL", "openR"):
+        tr[(0, a)] = {t: p / 2 for d in (hear_l, hear_r) for t, p in d.items()}
+        cost[(0, a)] = 1
+        tr[(5, a)] = {5: 1}
+        for s, hear, good in ((1, hear_l, "openR"), (2, hear_l, "openR"),
+                              (3, hear_r, "openL"), (4, hear_r, "openL")):
+            tr[(s, a)] = hear if a != good else {5: 1}
+            cost[(s, a)] = 1 if a != ("openL" if good == "openR" else "openR") else wrong
+    obs = [0, 1, 2, 1, 2, 3]
+    return make_problem(tabular(tr, obs, {0: 1}, costs=cost), Property("rmin", frozenset({5})))
+
+
+def _setup(problem, win):
+    m = _Model(problem, win)
+    fv = _float_corners(problem, _winning_states(win, problem.target))
+    up = _Upper(m)
+    bot = _Bottom(m, win, up, fv)
+    up.bottom = bot
+    sup = BT.class_supports(m, win)
+    if sup is None:
+        return None
+    got = BT.support_controller(m, win, sup, fv, None)
+    if got is None:
+        return None
+    BT.preload_arrays(bot, *got)
+    search = _Search(problem, win, m, _Lower(m, fv), up, 0.1, "mult")
+    fixed = {}
+    for u, i in bot.node_of.items():
+        z = up.nodes[i][0]
+        al, bad = up.alpha[i]
+        if not bad.any():
+            fixed[z] = (i, al)
+    return m, fv, up, bot, search, fixed
+
+
+def _anchor_fsc(problem, win, with_fixed: bool, **kw):
+    """(controller, FSC started at the best anchor node or None, setup)."""
+    got = _setup(problem, win)
+    if got is None:
+        return None
+    m, fv, up, bot, search, fixed = got
+    roots = [(b.z, b.x) for _, b in search.roots]
+    ctl = BT.anchor_controller(m, fv, None, fixed if with_fixed else {}, roots, **kw)
+    if ctl is None:
+        return None
+    base = len(up.nodes)
+    BT.preload_anchor(bot, ctl)
+    init = {}
+    for _, b in search.roots:  # the best anchor node (not a fixed one) at each root
+        ids = [i for i in up.ids[b.z] if i >= base]
+        vals = [float(up.alpha[i][0] @ b.x) if not up.alpha[i][1][b.idx].any() else math.inf
+                for i in ids]
+        if not ids or not math.isfinite(min(vals)):
+            return ctl, None, got
+        init[b.z] = ids[int(np.argmin(vals))]
+    return ctl, certify_upper(problem, up.nodes, up.alpha, init, m), got
+
+
+@settings(max_examples=40, deadline=None,
+          suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(small_pomdps(), hst.booleans(), hst.sampled_from(["auto", "qmdp", "fixed"]),
+       hst.booleans())
+def test_random_anchor_controllers_are_sound(problem, with_fixed, start, points):
+    win = _win(problem)
+    assume(win.almost_sure)
+    got = _anchor_fsc(problem, win, with_fixed, start=start, points=points, delta=0.2)
+    assume(got is not None)
+    ctl, fsc, _ = got
+    # every pair of the float controller has a finite value (properness repaired)
+    assert all(not b.any() for b in ctl.bad)
+    assert fsc is not None
+    up = fsc.upper(problem)
+    assert check_fsc(problem, fsc) == up
+    paper = api.solve(problem, epsilon=0, max_k=6)
+    assert paper.lower <= up
+    if paper.iteration.closed is not None:  # the exact optimum is known
+        assert paper.upper <= up
+
+
+def test_anchor_beats_the_class_controller_on_the_noisy_tiger():
+    problem = noisy_tiger()
+    win = _win(problem)
+    ctl, fsc, (m, fv, up, bot, search, fixed) = _anchor_fsc(problem, win, True)
+    class_root = min(float(fixed[b.z][1] @ b.x) for _, b in search.roots)
+    assert fsc is not None and check_fsc(problem, fsc) == fsc.upper(problem)
+    assert float(fsc.upper(problem)) < class_root - 0.5
+    assert ctl.stats["root"] == ctl.stats["root"]  # a number
+    assert abs(float(fsc.upper(problem)) - ctl.stats["root"]) < 1e-4 * (1 + ctl.stats["root"])
+    # and bounds() uses it: the kind is listed, the certified upper is at most the anchors'
+    r = bounds(problem, win, F(1, 1000), "mult", time_limit=10, closure=False)
+    kinds = [b["kind"] for b in r.stats["bottom"]]
+    assert "anchor" in kinds
+    assert r.upper <= fsc.upper(problem)
+    assert check_fsc(problem, r.fsc) == r.upper
+
+
+def test_mutated_anchor_controller_is_rejected():
+    """Anchor nodes that only listen never reach T: the exact check rejects them (graph
+    check, or a next node missing for an observation the new action produces), whatever
+    their float values."""
+    problem = noisy_tiger()
+    win = _win(problem)
+    ctl, fsc, (m, fv, up, bot, search, fixed) = _anchor_fsc(problem, win, False)
+    assert fsc is not None
+    listen = problem.actions.index("listen")
+    nodes = [(z, listen, dict(nx)) for z, a, nx in up.nodes]
+    init = {b.z: up.best(b)[1] for _, b in search.roots}
+    assert certify_upper(problem, nodes, up.alpha, init, m) is None
+    assert BT.certify_fsc(problem, m, nodes, up.alpha, init) is False
+
+
+def test_improper_qmdp_anchors_are_repaired():
+    """With a weak ear and a costly wrong door, QMDP listens forever at some anchors (the
+    nearest-anchor beliefs never get sure enough): those nodes move down their QMDP
+    ranking until the pair chain is proper, and the result certifies."""
+    problem = noisy_tiger("3/5", 1000)
+    win = _win(problem)
+    ctl, fsc, _ = _anchor_fsc(problem, win, False, start="qmdp")
+    assert ctl.stats["repaired"] > 0
+    assert all(not b.any() for b in ctl.bad)
+    assert fsc is not None and check_fsc(problem, fsc) == fsc.upper(problem)
+    paper = api.solve(problem, epsilon=0, max_k=6)
+    assert paper.lower <= fsc.upper(problem)
