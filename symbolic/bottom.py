@@ -952,7 +952,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         Q[z] = q
     # anchors: point beliefs, then exploration from the roots
     if points is None:
-        points = sum(dims[z] ** 2 for z in zs) <= 0.7 * max_pairs
+        points = sum(dims[z] ** 2 for z in zs) <= 0.75 * max_pairs
     if points:
         rows = {z: [np.eye(dims[z])[i] for i in range(dims[z])] for z in zs}
         pairs = sum(dims[z] ** 2 for z in zs)
