@@ -937,6 +937,8 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     fixed_ids = [fixed[z][0] for z in fz]
     fixed_alpha = [np.asarray(fixed[z][1], dtype=float) for z in fz]
     fidx = {z: i for i, z in enumerate(fz)}
+    if sum(dims[z] for z in zs) + sum(dims.get(z, 0) for z, _ in roots) > max_pairs:
+        return None  # not even one anchor per class fits
     # QMDP vectors Q[z] (d_z × na, inf where not enabled)
     na = len(m.problem.actions)
     Q = {}
@@ -954,7 +956,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     if points is None:
         points = sum(dims[z] ** 2 for z in zs) <= 0.75 * max_pairs
     if points:
-        rows = {z: [np.eye(dims[z])[i] for i in range(dims[z])] for z in zs}
+        rows = {z: list(np.eye(dims[z])) for z in zs}
         pairs = sum(dims[z] ** 2 for z in zs)
     else:  # one anchor per class to start with: the uniform belief
         rows = {z: [np.full(dims[z], 1.0 / dims[z])] for z in zs}
