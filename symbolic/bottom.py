@@ -41,6 +41,7 @@ import numpy as np
 _LIM = 1 << 62
 _DEBUG = False
 _DENSE = 40_000_000  # entries of a dense int64 lookup table (320 MB at most)
+FRACS = (1.0, 0.5, 0.2)  # anchor improvement: the share of changes tried after a worse round
 
 
 class Kit:
@@ -954,7 +955,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         Q[z] = q
     # anchors: point beliefs, then exploration from the roots
     if points is None:
-        points = sum(dims[z] ** 2 for z in zs) <= 0.75 * max_pairs
+        points = sum(dims[z] ** 2 for z in zs) <= 0.8 * max_pairs
     if points:
         rows = {z: list(np.eye(dims[z])) for z in zs}
         pairs = sum(dims[z] ** 2 for z in zs)
@@ -1232,7 +1233,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             break
         gain = (best_q0 - best_q) * (mass + 1e-12)
         accepted = False
-        for frac in (1.0, 0.5, 0.2):  # all the changes; when worse, those that gain most
+        for frac in FRACS:  # all the changes; when worse, those that gain most
             if deadline is not None and time.monotonic() > deadline:
                 break
             ids = np.nonzero(changed)[0]

@@ -1345,8 +1345,13 @@ def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stat
         al, bad = up.alpha[i]
         if len(u) == len(m.cls[z]) and not bad.any() and z not in fixed:
             fixed[z] = (i, al)
+    # the pair budget grows with the time share: 60 000 pairs for a 16 s share, in steps
+    # of 20 000 (so that small timing differences do not change the anchors)
+    budget = 60_000 if hard is None else 20_000 * min(10, max(1, round(
+        3 * math.sqrt(max(0.0, hard - t0) / 16.0))))
     try:
-        ctl = anchor_controller(m, fv, adead, fixed, [(b.z, b.x) for _, b in roots], hard=hard)
+        ctl = anchor_controller(m, fv, adead, fixed, [(b.z, b.x) for _, b in roots],
+                                max_pairs=budget, hard=hard)
     except RuntimeError:
         ctl = None
     before = sum(up.best(b)[0] for _, b in roots)
@@ -1356,7 +1361,7 @@ def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stat
                                 "seconds": round(time.monotonic() - t0, 3)})
     elif ctl is not None:
         preload_anchor(bottom, ctl)
-        stats["bottom"].append({"kind": "anchor", "nodes": ctl.nnode,
+        stats["bottom"].append({"kind": "anchor", "nodes": ctl.nnode, "budget": budget,
                                 "seconds": round(time.monotonic() - t0, 3),
                                 **{k: v for k, v in ctl.stats.items() if k != "seconds"}})
 
