@@ -1345,10 +1345,9 @@ def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stat
         al, bad = up.alpha[i]
         if len(u) == len(m.cls[z]) and not bad.any() and z not in fixed:
             fixed[z] = (i, al)
-    # the pair budget grows with the time share: 60 000 pairs for a 16 s share, in steps
-    # of 20 000 (so that small timing differences do not change the anchors)
-    budget = 60_000 if hard is None else 20_000 * min(10, max(1, round(
-        3 * math.sqrt(max(0.0, hard - t0) / 16.0))))
+    # a fixed pair budget: larger anchor sets track beliefs better but fit fewer improvement
+    # rounds in the share (Hallway2 at 150 s: 120 000 pairs gave 236, 60 000 at 50 s 112)
+    budget = 60_000
     try:
         ctl = anchor_controller(m, fv, adead, fixed, [(b.z, b.x) for _, b in roots],
                                 max_pairs=budget, hard=hard)
