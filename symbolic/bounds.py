@@ -12,7 +12,10 @@ Three stages, the first two in floats (numpy), the last one exact:
    support reachable under Allow, next = the support update; one action per support,
    ranked by the corner values or by the uniform σ_allow's values, cycling through
    Allow(U) where no single action keeps the pair chain proper; then greedy improvement
-   rounds). Each stage has its own share of the time limit.
+   rounds). When the class controller exists, the *belief-anchor controller*
+   (``bottom.anchor_controller``: nodes = anchor beliefs per class, QMDP actions,
+   nearest-anchor transitions, improvement rounds; falls back to the class nodes) is
+   added when it is better at the roots. Each stage has its own share of the time limit.
 2. **Point-based search** (HSVI / Goal-HSVI, reversed for costs). The lower bound is the
    sawtooth L_saw over belief points with the corners (exactly
    :meth:`evidence.SubSolution.value`); the upper bound is min_n b·α_n over the nodes of a
@@ -65,6 +68,7 @@ import numpy as np
 from .evidence import FSC, SubSolution
 
 SCALE_BITS = 30  # dyadic grid of rounded values and beliefs
+ANCHOR = True  # build the belief-anchor bottom controller (stage 1); False: A/B runs
 _BIG = 1e300
 
 
@@ -1325,6 +1329,40 @@ def _crit(eps: Fraction, mode: str, lo, hi) -> str | None:
     return None
 
 
+def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stats: dict,
+                   adead: float | None, hard: float | None = None) -> None:
+    """Add the belief-anchor bottom controller (``bottom.anchor_controller``) when it is
+    built in time; its fixed (fallback) nodes are the class controller's full-class nodes."""
+    from .bottom import anchor_controller, preload_anchor
+
+    t0 = time.monotonic()
+    up = bottom.upper
+    fixed = {}
+    for u, i in bottom.node_of.items():
+        z, _, _ = up.nodes[i]
+        al, bad = up.alpha[i]
+        if len(u) == len(m.cls[z]) and not bad.any() and z not in fixed:
+            fixed[z] = (i, al)
+    # a fixed pair budget: larger anchor sets track beliefs better but fit fewer improvement
+    # rounds in the share (Hallway2 at 150 s: 120 000 pairs gave 236, 60 000 at 50 s 112)
+    budget = 60_000
+    try:
+        ctl = anchor_controller(m, fv, adead, fixed, [(b.z, b.x) for _, b in roots],
+                                max_pairs=budget, hard=hard)
+    except RuntimeError:
+        ctl = None
+    before = sum(up.best(b)[0] for _, b in roots)
+    if ctl is not None and ctl.stats.get("root", math.inf) >= before:
+        stats["bottom"].append({"kind": "anchor (unused: not better at the roots)",
+                                "root": ctl.stats.get("root"), "before": before,
+                                "seconds": round(time.monotonic() - t0, 3)})
+    elif ctl is not None:
+        preload_anchor(bottom, ctl)
+        stats["bottom"].append({"kind": "anchor", "nodes": ctl.nnode, "budget": budget,
+                                "seconds": round(time.monotonic() - t0, 3),
+                                **{k: v for k, v in ctl.stats.items() if k != "seconds"}})
+
+
 def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: float | None = None,
            progress=None, start: float | None = None, closure: bool = True,
            closure_beliefs: int = 20000, max_depth: int = 250) -> BoundsResult:
@@ -1437,6 +1475,13 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     stats["t_bottom"] = round(time.monotonic() - start, 3)
     lower = _Lower(m, fv)
     search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
+    # the belief-anchor controller (bottom.anchor_controller: follows the belief through
+    # anchors, falls back to the class controller's nodes): when the class controller exists
+    if ANCHOR and any(b["kind"] == "class" for b in stats["bottom"]):
+        now = time.monotonic()
+        _anchor_bottom(m, bottom, fv, search.roots, stats,
+                       None if deadline is None else now + 0.25 * left(),
+                       None if deadline is None else now + 0.45 * left())
 
     # the measured cost of the exact checks: "upper": (s, nodes), "lower": [(s, points)]
     # of the checks with points, "lower0": s with no points. With a time limit the search
