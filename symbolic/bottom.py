@@ -1078,12 +1078,13 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     fidx = {z: i for i, z in enumerate(fz)}
     if sum(dims[z] for z in zs) + sum(dims.get(z, 0) for z, _ in roots) > max_pairs:
         return None  # not even one anchor per class fits
-    # QMDP vectors Q[z] (d_z × na, inf where not enabled)
+    # QMDP vectors Q[z] (d_z × na, a huge finite value where not enabled: inf would give
+    # 0·inf = nan in the belief products, and these are only rankings)
     na = len(m.problem.actions)
     Q = {}
     cz = {z: np.where(np.isin(m.cls[z], list(m.target)), 0.0, corner[m.cls[z]]) for z in m.cls}
     for z in zs:
-        q = np.full((dims[z], na), np.inf)
+        q = np.full((dims[z], na), 1e200)
         for a in m.enabled[z]:
             cost, blocks = m.blocks(z, a)
             v = cost.copy()
