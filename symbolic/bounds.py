@@ -190,12 +190,48 @@ class _Model:
 
 
 class _Belief:
-    __slots__ = ("z", "u", "x", "idx", "succ", "lo")
+    __slots__ = ("z", "u", "x", "idx", "succ", "lo", "pr")
 
     def __init__(self, z, u, x, idx):
         self.z, self.u, self.x, self.idx = z, u, x, idx
         self.succ = {}
         self.lo = None  # _Lower's cache
+        self.pr = None  # _prune's cache
+
+
+PRUNE_MASS = 1e-4
+
+
+def _prune(m: "_Model", b: _Belief, mass: float = PRUNE_MASS) -> _Belief:
+    """Return b without its smallest entries of total mass ≤ ``mass``, renormalised (b
+    itself when nothing goes; cached). Lower points are stored at pruned beliefs.
+
+    Why: the sawtooth weight λ_j(b) = min_{s ∈ supp b_j} b(s)/b_j(s) is ruled by the
+    smallest entries of b_j; in noisy models entries decay geometrically along a play
+    (1e-300 after a few hundred steps, below float range), so a point at the full belief
+    lifts almost no other belief, and its float value need not pass the exact check.
+    Pruned, every kept entry is > mass/|supp b|, and a belief b the point came from
+    still gets λ ≥ 1 − mass. Any belief may be a point (its check uses its own exact
+    successors and the actions of ``lowercert.point_actions`` on its support), so this
+    costs no soundness.
+    """
+    got = b.pr
+    if got is not None:
+        return got
+    xs = b.x[b.idx]
+    order = np.argsort(xs, kind="stable")
+    k = int(np.searchsorted(np.cumsum(xs[order]), mass, side="right"))
+    if k == 0 or k >= len(xs):
+        b.pr = b
+        return b
+    keep = np.sort(b.idx[order[k:]])
+    x = np.zeros(len(b.x))
+    x[keep] = b.x[keep] / b.x[keep].sum()
+    st = m.cls[b.z]
+    nb = _Belief(b.z, frozenset(int(s) for s in st[keep]), x, keep)
+    nb.pr = nb
+    b.pr = nb
+    return nb
 
 
 def _bkey(b: _Belief):
@@ -305,7 +341,10 @@ class _Lower:
     def add(self, b: _Belief, v: float) -> None:
         z = b.z
         x = b.x
-        key = _bkey(b)
+        # the exact float belief: a key rounded to 9 decimals would merge beliefs that
+        # differ in tiny entries, and store the value of one at the other's x (λ depends
+        # on the ratios of tiny entries, so such a point need not pass the check)
+        key = (b.u, x[b.idx].tobytes())
         row = self.index.get(key)
         if row is not None:
             if v > self.value[z][row]:
@@ -577,6 +616,10 @@ class _Search:
         self.trials = 0
         self.deadline = None
         self.scale = 1.0  # threshold multiplier, lowered when trials stop changing anything
+        self.rng = np.random.default_rng(0)
+        self.lower_trials = 0
+        self.t_hsvi = 0.0  # CPU seconds in HSVI trials / in lower trials (time sharing)
+        self.t_low = 0.0
 
     def bounds(self) -> tuple[float, float]:
         lo = sum(p * self.L(b) for p, b in self.roots)
@@ -586,6 +629,12 @@ class _Search:
     def target_gap(self, lo: float) -> float:
         return self.eps * lo if self.mode == "mult" else self.eps
 
+    def acts(self, u) -> tuple[int, ...]:
+        """Allow(u), or for a pruned support the actions ``lowercert.point_actions`` checks."""
+        from .lowercert import point_actions
+
+        return point_actions(self.problem, self.win, u)
+
     def q_lower(self, b: _Belief):
         """Return (min_a Q_L(b, a), argmin) over Allow(supp b); cached until L changes."""
         L = self.L
@@ -593,7 +642,7 @@ class _Search:
         if got is not None and got[3] is L and len(got) > 4 and got[4] == L.rows:
             return got[5]
         best = None
-        for a in self.win.allow[b.u]:
+        for a in self.acts(b.u):
             c, kids = _succ(self.m, b, a)
             q = c
             for p, k in kids:
@@ -605,6 +654,8 @@ class _Search:
         return best
 
     def backup_lower(self, b: _Belief) -> None:
+        """Add the point (b', min_a Q_L(b', a)) at b' = the pruned b (:func:`_prune`)."""
+        b = _prune(self.m, b)
         q, _ = self.q_lower(b)
         if q > self.L(b) + 1e-9 * (1 + abs(q)):
             self.L.add(b, q)
@@ -688,6 +739,37 @@ class _Search:
         self.trials += 1
         return (self.L.count, len(self.U.nodes)) != before
 
+    def lower_trial(self, b: _Belief) -> bool:
+        """One trial for the lower bound only (RTDP-Bel): the action greedy for Q_L, the
+        next belief *sampled* by its probability P(z | b, a) (reaching T ends the trial),
+        then lower backups back up the path. Unlike the HSVI trial it needs no upper bound
+        (useless when U ≫ L) and, being random, does not repeat one path once that path
+        is consistent. Returns whether L changed."""
+        rows0 = self.L.rows
+        path = []
+        for _ in range(self.max_depth):
+            b = _prune(self.m, b)
+            _, a = self.q_lower(b)
+            self.backup_lower(b)
+            path.append(b)
+            _, kids = _succ(self.m, b, a)
+            r = self.rng.random()
+            nxt = None
+            for p, k in kids:
+                r -= p
+                if r < 0:
+                    nxt = k
+                    break
+            if nxt is None:
+                break
+            b = nxt
+            if self.deadline is not None and time.monotonic() > self.deadline:
+                break
+        for bb in reversed(path):
+            self.backup_lower(bb)
+        self.lower_trials += 1
+        return self.L.rows != rows0
+
     def run(self, deadline: float, progress=None, t_start: float = 0.0,
             goal: float = 0.5) -> None:
         self.deadline = deadline
@@ -700,12 +782,25 @@ class _Search:
             p, b = max(self.roots, key=lambda r: r[0] * (self.U(r[1]) - self.L(r[1])))
             # a trial that does not narrow the gap at the roots would repeat itself (points
             # added at shallow beliefs that do not lift b0): go deeper next time
+            c0 = time.process_time()
             self.trial(b, tgt * 0.5 * self.scale)
+            self.t_hsvi += time.process_time() - c0
             lo2, hi2 = self.bounds()
             if (hi2 - lo2) < (hi - lo) - 1e-9 * (1 + abs(hi - lo)):
                 self.scale = min(1.0, self.scale * 2.0)
             else:
                 self.scale = max(1e-3, self.scale * 0.25)
+                # the HSVI trial did not narrow the gap: give the lower bound's own trials
+                # (sampled, from the root of largest probability·L-weight) as much time
+                while self.t_low < self.t_hsvi and time.monotonic() <= deadline:
+                    r = self.rng.random() * sum(p for p, _ in self.roots)
+                    for p, rb in self.roots:
+                        r -= p
+                        if r < 0:
+                            break
+                    c0 = time.process_time()
+                    self.lower_trial(rb)
+                    self.t_low += time.process_time() - c0
             now = time.monotonic()
             if progress is not None and now - last > 1.0:
                 last = now

@@ -72,6 +72,55 @@ def _floats(ws) -> np.ndarray:
     return f / f.max()
 
 
+def point_actions(problem, win, u) -> tuple[int, ...]:
+    """The actions checked at a point of support ``u``: Allow(u) for a listed winning
+    support, else (a point whose support the search pruned, ``bounds._prune``) every
+    action enabled in all of u. The latter contains the checker's A(u) for an unlisted
+    support (enabled in all of u minus actions reaching a losing support), so a point
+    that passes here passes there too."""
+    try:
+        return win.allow[u]
+    except (KeyError, TypeError):
+        pass
+    cache = win.__dict__.setdefault("_point_actions", {})
+    got = cache.get(u)
+    if got is None:
+        en = None
+        for s in u:
+            e = set(problem.enabled(s))
+            en = e if en is None else en & e
+        got = cache[u] = tuple(sorted(en or ()))
+    return got
+
+
+def _direct(im, key: tuple, a: int):
+    """``(C, live, tgt)`` of ``IntModel.compiled`` without generating code: the same
+    integers (u(t) = Σ_s w(s)·P[s][a][t], per observation divided by its gcd), for
+    supports met once or twice (pruned points have their own supports, and compiling
+    one function costs ~10 ms)."""
+    trans, obs, target, cost = im.trans, im.obs, im.target, im.cost
+    c = 0
+    acc: dict[int, int] = {}
+    for s, w in zip(key[0::2], key[1::2]):
+        c += w * cost[s][a]
+        for t, p, _ in trans[s][a]:
+            acc[t] = acc.get(t, 0) + w * p
+    groups: dict[int, list[int]] = {}
+    for t in sorted(acc):
+        groups.setdefault(obs[t], []).append(t)
+    live, tgt = [], []
+    for z in sorted(groups):
+        ts = groups[z]
+        vals = [acc[t] for t in ts]
+        g = gcd(*vals)
+        flat = []
+        for t, v in zip(ts, vals):
+            flat.append(t)
+            flat.append(v // g)
+        (tgt if ts[0] in target else live).append((g, tuple(flat)))
+    return c, tuple(live), tuple(tgt)
+
+
 def _intmodel(m):
     im = getattr(m, "_intmodel", None)
     if im is None:
@@ -130,7 +179,7 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         pts = pts[:max_points]
     # P[i] = (z, u, key, W, Vq, delta, {s: w}) ; delta = W·Vq − Σ w·qc  (> 0)
     P = []
-    seen = set()
+    seen: dict = {}
     qs = Q >> SCALE_BITS
     for z, u, x, v in pts:
         idx = m.local(z, u)
@@ -143,15 +192,18 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             ws = [w // g for w in ws]
         sts = [int(s) for s in st]
         key = tuple(y for pair in zip(sts, ws) for y in pair)
-        if key in seen:
-            continue
         W = sum(ws)
         y = v * (1 - 1e-7)
         vq = (math.floor(y * sc) if y > 0 else 0) * qs
         delta = W * vq - sum(w * qc[s] for s, w in zip(sts, ws))
         if delta <= 0:
             continue
-        seen.add(key)
+        k0 = seen.get(key)
+        if k0 is not None:  # float points that round to one belief: keep the largest value
+            if vq > P[k0][4]:
+                P[k0] = (z, u, key, W, vq, delta, P[k0][6])
+            continue
+        seen[key] = len(P)
         P.append((z, u, key, W, vq, delta, dict(zip(sts, ws))))
     n = len(P)
     alive = [True] * n
@@ -219,15 +271,25 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
 
     users: dict[int, set] = {}
     wit: list = [None] * n
-    allow = win.allow
+    uses: dict = {}  # (support, action) -> count: compile the update from the third use
+
+    def step(sts, a, key):
+        k = (sts, a)
+        f = im._compiled.get(k)
+        if f is not None:
+            return f(key)
+        c = uses[k] = uses.get(k, 0) + 1
+        if c >= 3:
+            return im.compiled(sts, a)(key)
+        return _direct(im, key, a)
 
     def check(i) -> bool:
         z, u, key, W, vq, delta, wd = P[i]
         lhs = Lsc * D * W * vq
         sts = key[0::2]
         mine = {}
-        for a in allow[u]:
-            c, live, _ = im.compiled(sts, a)(key)
+        for a in point_actions(problem, win, u):
+            c, live, _ = step(sts, a, key)
             rhs = Q * D * c
             if rhs >= lhs:
                 continue
