@@ -170,6 +170,28 @@ class _Model:
         got = self._blocks[key] = (cost, out)
         return got
 
+    def stacked(self, z: int, a: int):
+        """Return (z's, offsets, M^T stacked, reach^T stacked) of :meth:`blocks` (z, a): one
+        sparse product gives every successor class's unnormalised belief (and support)."""
+        key = (z, a)
+        got = self._stk.get(key) if hasattr(self, "_stk") else None
+        if got is not None:
+            return got
+        sp = self._sp
+        _, blocks = self.blocks(z, a)
+        zs = list(blocks)
+        offs = [0]
+        for z2 in zs:
+            offs.append(offs[-1] + len(self.cls[z2]))
+        if zs:
+            mt = sp.vstack([blocks[z2][1] for z2 in zs]).tocsr()
+            rb = sp.vstack([blocks[z2][2].T for z2 in zs]).tocsr()
+        else:
+            mt = rb = sp.csr_matrix((0, len(self.cls[z])))
+        got = (zs, offs, mt, rb)
+        self.__dict__.setdefault("_stk", {})[key] = got
+        return got
+
     def update(self, u: frozenset, a: int) -> dict:
         """Return {z: Update(U, z, a)} (exact supports)."""
         key = (u, a)
@@ -243,21 +265,26 @@ def _succ(m: _Model, b: _Belief, a: int):
     got = b.succ.get(a)
     if got is not None:
         return got
-    cost, blocks = m.blocks(b.z, a)
-    upd = m.update(b.u, a)
+    cost, _ = m.blocks(b.z, a)
+    zs, offs, mt, rb = m.stacked(b.z, a)
     c = float(cost @ b.x)
     kids = []
-    for z2, u2 in upd.items():
-        if z2 in m.tobs:
-            continue
-        _, mt, _ = blocks[z2]
+    if zs:
         y = mt @ b.x
-        idx = m.local(z2, u2)
-        vals = np.maximum(y[idx], 1e-300)
-        pz = float(vals.sum())
-        x = np.zeros(len(m.cls[z2]))
-        x[idx] = vals / pz
-        kids.append((pz, _Belief(z2, u2, x, idx)))
+        ind = np.zeros(len(b.x))
+        ind[b.idx] = 1.0
+        reach = rb @ ind  # > 0 exactly on the successor supports (no underflow)
+        for k, z2 in enumerate(zs):
+            lo, hi = offs[k], offs[k + 1]
+            idx = np.flatnonzero(reach[lo:hi] > 0)
+            if not len(idx):
+                continue
+            vals = np.maximum(y[lo:hi][idx], 1e-300)
+            pz = float(vals.sum())
+            x = np.zeros(hi - lo)
+            x[idx] = vals / pz
+            u2 = frozenset(m.cls[z2][idx].tolist())
+            kids.append((pz, _Belief(z2, u2, x, idx)))
     got = b.succ[a] = (c, kids)
     return got
 
@@ -792,7 +819,10 @@ class _Search:
                 self.scale = max(1e-3, self.scale * 0.25)
                 # the HSVI trial did not narrow the gap: give the lower bound's own trials
                 # (sampled, from the root of largest probability·L-weight) as much time
-                while self.t_low < self.t_hsvi and time.monotonic() <= deadline:
+                # (four times as much while the upper bound is more than twice the lower:
+                # HSVI's gap-driven trials then mostly chase an uninformative upper bound)
+                ratio = 4.0 if hi2 > 2.0 * lo2 else 1.0
+                while self.t_low < ratio * self.t_hsvi and time.monotonic() <= deadline:
                     r = self.rng.random() * sum(p for p, _ in self.roots)
                     for p, rb in self.roots:
                         r -= p

@@ -293,19 +293,27 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             rhs = Q * D * c
             if rhs >= lhs:
                 continue
-            ok = False
+            # the corner terms first (cheap): often enough for actions other than the
+            # best one; then witness lifts, most probable successor first, until it passes
+            gs = []
             for g, ck in live:
                 lc = 0
                 for s, w in zip(ck[0::2], ck[1::2]):
                     lc += w * qc[s]
                 rhs += Lsc * g * lc
+                gs.append((g * sum(ck[1::2]), g, ck))
+            if rhs >= lhs:
+                continue
+            gs.sort(key=lambda r: -r[0])
+            ok = False
+            for _, g, ck in gs:
                 j, bn, bd = best(ck)
                 if j >= 0:
                     rhs += (Lsc * g * bn) // bd
                     mine[(a, obs[ck[0]])] = j
-                if rhs >= lhs:
-                    ok = True
-                    break
+                    if rhs >= lhs:
+                        ok = True
+                        break
             if not ok:
                 return False
         wit[i] = mine
