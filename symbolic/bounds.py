@@ -329,7 +329,7 @@ class _Lower:
         self.cz = {z: corner[st] for z, st in m.cls.items()}
         self.inv = {z: _Rows(len(st)) for z, st in m.cls.items()}
         self.pad = {z: _Rows(len(st)) for z, st in m.cls.items()}
-        self.delta: dict[int, list] = {z: [] for z in m.cls}  # per row
+        self.delta = {z: _Rows(1) for z in m.cls}  # per row (column 0)
         self.beliefs: dict[int, list] = {z: [] for z in m.cls}  # (u, x) of every point
         self.value: dict[int, list] = {z: [] for z in m.cls}
         self.index: dict = {}
@@ -348,14 +348,44 @@ class _Lower:
         if k < n:
             if n - k == 1:
                 lam = (b.x * self.inv[z].a[k] + self.pad[z].a[k]).min()
-                best = lam * self.delta[z][k]
+                best = lam * self.delta[z].a[k, 0]
             else:
                 lam = (b.x[None, :] * self.inv[z].a[k:n] + self.pad[z].a[k:n]).min(axis=1)
-                best = float((lam * np.asarray(self.delta[z][k:n])).max())
+                best = float((lam * self.delta[z].a[k:n, 0]).max())
             if best > got[1]:
                 got[1] = float(best)
             got[0] = n
         return got[2] + got[1]
+
+    def many(self, bs: list) -> list[float]:
+        """Return [L(b) for b in bs], the rows new to each belief evaluated in one array
+        operation per observation class (same values and caches as ``__call__``)."""
+        out = [0.0] * len(bs)
+        groups: dict[int, list[int]] = {}
+        for i, b in enumerate(bs):
+            got = b.lo
+            if got is None or got[3] is not self:
+                got = b.lo = [0, 0.0, float(self.cz[b.z] @ b.x), self]
+            if got[0] < self.inv[b.z].n:
+                groups.setdefault(b.z, []).append(i)
+            else:
+                out[i] = got[2] + got[1]
+        for z, ii in groups.items():
+            n = self.inv[z].n
+            if len(ii) == 1:
+                out[ii[0]] = self(bs[ii[0]])
+                continue
+            k = min(bs[i].lo[0] for i in ii)
+            X = np.array([bs[i].x for i in ii])
+            lam = (X[:, None, :] * self.inv[z].a[None, k:n] + self.pad[z].a[None, k:n]).min(axis=2)
+            best = (lam * self.delta[z].a[k:n, 0][None, :]).max(axis=1)
+            for r, i in enumerate(ii):
+                got = bs[i].lo
+                if best[r] > got[1]:
+                    got[1] = float(best[r])
+                got[0] = n
+                out[i] = got[2] + got[1]
+        return out
 
     rows = 0  # rows added so far (any class): the version of L
 
@@ -363,9 +393,10 @@ class _Lower:
         self.rows += 1
         self.inv[z].add(inv)
         self.pad[z].add(pad)
-        self.delta[z].append(d)
+        self.delta[z].add(d)
 
-    def add(self, b: _Belief, v: float) -> None:
+    def add(self, b: _Belief, v: float) -> bool:
+        """Add the point (b, v) or raise b's value to v; True when b is a new point."""
         z = b.z
         x = b.x
         # the exact float belief: a key rounded to 9 decimals would merge beliefs that
@@ -380,7 +411,7 @@ class _Lower:
                 pos = px > 0
                 self._row(z, np.where(pos, 1.0 / np.where(pos, px, 1.0), 0.0),
                           np.where(pos, 0.0, np.inf), v - float(self.cz[z] @ px))
-            return
+            return False
         self.index[key] = len(self.value[z])
         pos = x > 0
         self._row(z, np.where(pos, 1.0 / np.where(pos, x, 1.0), 0.0), np.where(pos, 0.0, np.inf),
@@ -388,6 +419,7 @@ class _Lower:
         self.beliefs[z].append((b.u, x.copy()))
         self.value[z].append(v)
         self.count += 1
+        return True
 
 
 class _Upper:
@@ -645,8 +677,10 @@ class _Search:
         self.scale = 1.0  # threshold multiplier, lowered when trials stop changing anything
         self.rng = np.random.default_rng(0)
         self.lower_trials = 0
+        self.stored: list[_Belief] = []  # the beliefs of the lower points (for sweeps)
         self.t_hsvi = 0.0  # CPU seconds in HSVI trials / in lower trials (time sharing)
         self.t_low = 0.0
+        self.t_sweep = 0.0
 
     def bounds(self) -> tuple[float, float]:
         lo = sum(p * self.L(b) for p, b in self.roots)
@@ -669,11 +703,14 @@ class _Search:
         if got is not None and got[3] is L and len(got) > 4 and got[4] == L.rows:
             return got[5]
         best = None
-        for a in self.acts(b.u):
-            c, kids = _succ(self.m, b, a)
+        per = [(a, *_succ(self.m, b, a)) for a in self.acts(b.u)]
+        vals = L.many([k for _, _, kids in per for _, k in kids])
+        r = 0
+        for a, c, kids in per:
             q = c
-            for p, k in kids:
-                q += p * L(k)
+            for p, _ in kids:
+                q += p * vals[r]
+                r += 1
             if best is None or q < best[0]:
                 best = (q, a)
         L(b)  # make sure b.lo is L's cache entry
@@ -685,7 +722,22 @@ class _Search:
         b = _prune(self.m, b)
         q, _ = self.q_lower(b)
         if q > self.L(b) + 1e-9 * (1 + abs(q)):
-            self.L.add(b, q)
+            if self.L.add(b, q):
+                self.stored.append(b)
+
+    def sweep(self, deadline: float | None = None) -> int:
+        """Back up every stored point once, newest first (PBVI-style: lifts found deep
+        in one trial reach the points of other trials). Returns the number raised."""
+        n = 0
+        rows = self.L.rows
+        for i in range(len(self.stored) - 1, -1, -1):
+            if deadline is not None and (i & 31) == 0 and time.monotonic() > deadline:
+                break
+            self.backup_lower(self.stored[i])
+            if self.L.rows != rows:
+                rows = self.L.rows
+                n += 1
+        return n
 
     def backup_upper(self, b: _Belief) -> None:
         cur = self.U(b)
@@ -831,6 +883,16 @@ class _Search:
                     c0 = time.process_time()
                     self.lower_trial(rb)
                     self.t_low += time.process_time() - c0
+                    if self.t_sweep < 0.25 * self.t_low:  # a quarter of that for sweeps
+                        c0 = time.process_time()
+                        self.sweep(deadline)
+                        self.t_sweep += time.process_time() - c0
+                    now = time.monotonic()
+                    if progress is not None and now - last > 1.0:
+                        last = now
+                        lo, hi = self.bounds()
+                        progress(BoundsStep(self.trials, lo, hi, now - t_start, self.L.count,
+                                            len(self.U.nodes)))
             now = time.monotonic()
             if progress is not None and now - last > 1.0:
                 last = now
