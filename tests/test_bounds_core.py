@@ -99,6 +99,14 @@ def successors(problem, b: dict, a: int):
                   for part in parts.values()]
 
 
+def point_acts(problem, win, u):
+    """A(u) of evidence.py as the search checks it: Allow(u) for a listed support, else
+    (a pruned point's support) every action enabled in all of u (⊇ the checker's A)."""
+    if u in win.allow:
+        return win.allow[u]
+    return sorted(set.intersection(*(set(problem.enabled(s)) for s in u)))
+
+
 def check_subsolution(problem, win, sub) -> F:
     """Verify v ≤ min_a [c + Σ P·L_saw(b^{a,z})] at points and corners; return L_saw(b0)."""
     for s in problem.target:
@@ -106,7 +114,7 @@ def check_subsolution(problem, win, sub) -> F:
     for bi, vi in sub.points:
         u = frozenset(bi)
         assert not u & problem.target and sum(bi.values()) == 1
-        for a in win.allow[u]:
+        for a in point_acts(problem, win, u):
             c, kids = successors(problem, bi, a)
             assert vi <= c + sum(p * saw(sub, k) for p, k in kids), (bi, vi, a)
     states = set().union(*win.win) - problem.target
@@ -130,7 +138,7 @@ def check_witnesses(problem, win, sub) -> int:
 
     used = 0
     for (bi, vi), wit in zip(sub.points, sub.witness):
-        for a in win.allow[frozenset(bi)]:
+        for a in point_acts(problem, win, frozenset(bi)):
             c, kids = successors(problem, bi, a)
             rhs = c
             for pz, k in kids:

@@ -1,0 +1,208 @@
+"""The lower side of ``solve --method bounds``: sampled lower trials, pruned points, sweeps,
+batched sawtooth queries, and the integer certification of what they produce.
+
+Every certified sub-solution is re-checked with the independent exact verifiers of
+``test_bounds_core`` (full sawtooth over all points, every corner).
+"""
+
+from __future__ import annotations
+
+import sys
+from fractions import Fraction as F
+from pathlib import Path
+
+import numpy as np
+from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as hst
+
+from surecost import api
+from surecost.symbolic import bounds as B
+from surecost.symbolic import lowercert as LC
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_bounds_core import _win, check_subsolution, check_witnesses  # noqa: E402
+from test_solve_core import grid, make_problem, Property, small_pomdps, tabular  # noqa: E402,I001
+
+
+def _setup(problem):
+    win = _win(problem)
+    m = B._Model(problem, win)
+    fv = B._float_corners(problem, B._winning_states(win, problem.target))
+    corners, _ = B.exact_corners(problem, win, fv)
+    fv = np.array([float(corners.get(s, 0)) for s in range(problem.n_states)])
+    lower = B._Lower(m, fv)
+    search = B._Search(problem, win, m, lower, B._Upper(m), 1e-6, "mult", max_depth=60)
+    return win, m, corners, lower, search
+
+
+def _root_lower(problem, sub) -> F:
+    return sum((pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs), F(0))
+
+
+@settings(max_examples=80, deadline=None)
+@given(hst.lists(hst.floats(1e-12, 1.0), min_size=1, max_size=8),
+       hst.sampled_from([1e-4, 1e-2, 0.3]))
+def test_prune_drops_little_mass_and_keeps_entries_large(xs, mass):
+    problem = grid()
+    m = B._Model(problem, _win(problem))
+    z = max(m.cls, key=lambda z: len(m.cls[z]))
+    d = len(m.cls[z])
+    xs = xs[:d]
+    idx = np.arange(len(xs))
+    x = np.zeros(d)
+    x[idx] = np.array(xs) / sum(xs)
+    u = frozenset(int(s) for s in m.cls[z][idx])
+    b = B._Belief(z, u, x, idx)
+    p = B._prune(m, b, mass)
+    assert B._prune(m, b, mass) is p  # cached
+    assert p.u <= b.u and p.z == b.z and abs(p.x.sum() - 1) < 1e-12
+    assert (p.x[p.idx] > 0).all() and set(p.idx.tolist()) <= set(idx.tolist())
+    assert x[p.idx].sum() >= 1 - mass - 1e-12  # λ_p(b) ≥ 1 − mass
+    if p is not b:
+        assert p.x[p.idx].min() > mass / len(xs) - 1e-15
+    else:
+        assert x[idx].min() > mass or len(xs) == 1 or np.sort(x[idx])[0] > mass - 1e-15
+
+
+def test_lower_trials_raise_the_grid_bound_and_certify_fully():
+    p = grid()
+    win, m, corners, lower, search = _setup(p)
+    base = _root_lower(p, LC.certify_lower(p, win, m, corners, lower))
+    for _ in range(60):
+        search.lower_trial(search.roots[0][1])
+    search.sweep()
+    sub = LC.certify_lower(p, win, m, corners, lower)
+    assert sub.stats["kept"] == sub.stats["candidates"] > 10
+    lo = _root_lower(p, sub)
+    assert lo > base + F(1, 10)  # the corner bound is 3.7..., the trials lift it
+    assert check_subsolution(p, win, sub) == lo
+    check_witnesses(p, win, sub)
+    assert lo < F(44, 10)  # below the grid's certified upper bound (test_bounds_core)
+
+
+def _rotating():
+    """States 0, 1, 2 share one observation; "a" moves to s+1 (mod 3) w.p. 0.96 (0.01 to
+    each state, 0.02 to the target 3), "b" reaches 3 w.p. ½ from 0, 0.05 elsewhere (cost
+    2). Win lists only the support {0, 1, 2} (and {3})."""
+    tr, cost = {}, {}
+    for s in range(3):
+        d = {t: F(1, 100) for t in range(3)}
+        d[(s + 1) % 3] = F(96, 100)
+        d[3] = F(2, 100)
+        tr[(s, "a")] = d
+        cost[(s, "a")] = 1
+        tr[(s, "b")] = ({3: F(1, 2), 0: F(3, 10), 1: F(1, 10), 2: F(1, 10)} if s == 0 else
+                        {3: F(5, 100), 0: F(35, 100), 1: F(3, 10), 2: F(3, 10)})
+        cost[(s, "b")] = 2
+    tr[(3, "a")] = {3: 1}
+    tr[(3, "b")] = {3: 1}
+    m = tabular(tr, [0, 0, 0, 1], {0: F(8, 10), 1: F(15, 100), 2: F(5, 100)}, costs=cost)
+    return make_problem(m, Property("rmin", frozenset({3})))
+
+
+def test_pruned_points_have_unlisted_supports_and_still_check(monkeypatch):
+    """With a large pruning mass some points get supports Win does not list: they are
+    checked against every action enabled on them (lowercert.point_actions)."""
+    p = _rotating()
+    win, m, corners, lower, search = _setup(p)
+    monkeypatch.setattr(B._prune, "__defaults__", (0.06,))
+    for _ in range(40):
+        search.lower_trial(search.roots[0][1])
+    assert any(u not in win.allow for z in lower.beliefs for u, _ in lower.beliefs[z])
+    sub = LC.certify_lower(p, win, m, corners, lower)
+    assert sub.stats["kept"] == sub.stats["candidates"] > 0
+    assert any(frozenset(b) not in win.allow for b, _ in sub.points)
+    lo = check_subsolution(p, win, sub)
+    check_witnesses(p, win, sub)
+    assert lo == _root_lower(p, sub)
+    paper = api.solve(p, epsilon=0, max_k=8)
+    assert lo <= paper.upper
+
+
+def test_inflated_pruned_points_are_dropped():
+    p = grid()
+    win, m, corners, lower, search = _setup(p)
+    for _ in range(60):
+        search.lower_trial(search.roots[0][1])
+    z = max(lower.value, key=lambda z: len(lower.value[z]))
+    lower.value[z][-1] *= 1.5  # one point that cannot pass (and those relying on it)
+    sub = LC.certify_lower(p, win, m, corners, lower)
+    assert sub.stats["kept"] < sub.stats["candidates"]
+    assert check_subsolution(p, win, sub) < F(44, 10)
+    check_witnesses(p, win, sub)
+
+
+def test_batched_sawtooth_equals_one_by_one():
+    p = grid()
+    win, m, corners, lower, search = _setup(p)
+    for _ in range(20):
+        search.lower_trial(search.roots[0][1])
+    kids = []
+    for a in search.acts(search.roots[0][1].u):
+        for _, k in B._succ(m, search.roots[0][1], a)[1]:
+            for a2 in search.acts(k.u):
+                kids += [kk for _, kk in B._succ(m, k, a2)[1]]
+    assert len(kids) > 10
+    got = lower.many(kids)
+    for k in kids:
+        k.lo = None  # forget the caches: evaluate every row again, one belief at a time
+    want = [lower(k) for k in kids]
+    assert np.allclose(got, want, rtol=1e-12, atol=1e-12)
+
+
+def test_successor_supports_match_the_exact_update():
+    p = grid()
+    win, m, corners, lower, search = _setup(p)
+    for _ in range(10):
+        search.lower_trial(search.roots[0][1])
+    seen = 0
+    todo = [search.roots[0][1]]
+    while todo and seen < 200:
+        b = todo.pop()
+        for a, (_, kids) in list(b.succ.items()):
+            exact = {z: u for z, u in m.update(b.u, a).items() if z not in m.tobs}
+            assert {k.z: k.u for _, k in kids} == exact
+            seen += 1
+            todo += [k for _, k in kids]
+        if b.pr is not None and b.pr is not b:
+            todo.append(b.pr)
+    assert seen > 5
+
+
+@settings(max_examples=40, deadline=None)
+@given(hst.data())
+def test_direct_update_equals_the_compiled_one(data):
+    p = grid()
+    im = LC._intmodel(B._Model(p, _win(p)))
+    states = sorted(data.draw(hst.sets(hst.integers(0, p.n_states - 1), min_size=1, max_size=5)))
+    states = [s for s in states if s not in p.target] or [0]
+    ws = [data.draw(hst.integers(1, 2 ** 60)) for _ in states]
+    key = tuple(y for pair in zip(states, ws) for y in pair)
+    en = set.intersection(*(set(p.enabled(s)) for s in states))
+    for a in en:
+        assert LC._direct(im, key, a) == im.compiled(tuple(states), a)(key)
+
+
+@settings(max_examples=25, deadline=None,
+          suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(small_pomdps(), hst.sampled_from([1e-4, 0.2]))
+def test_random_pomdps_certified_lower_is_below_the_optimum(problem, mass):
+    win = _win(problem)
+    assume(win.almost_sure)
+    _, m, corners, lower, search = _setup(problem)
+    old = B._prune.__defaults__
+    B._prune.__defaults__ = (mass,)
+    try:
+        for _ in range(15):
+            for _, rb in search.roots:
+                search.lower_trial(rb)
+        search.sweep()
+    finally:
+        B._prune.__defaults__ = old
+    sub = LC.certify_lower(problem, win, m, corners, lower)
+    lo = check_subsolution(problem, win, sub)
+    check_witnesses(problem, win, sub)
+    paper = api.solve(problem, epsilon=0, max_k=6)
+    assert lo <= paper.upper
+    if paper.iteration.closed is not None:  # exact optimum known
+        assert lo <= paper.lower
