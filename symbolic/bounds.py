@@ -677,6 +677,7 @@ class _Search:
         self.scale = 1.0  # threshold multiplier, lowered when trials stop changing anything
         self.rng = np.random.default_rng(0)
         self.lower_trials = 0
+        self.sample = False  # HSVI trials sample observations (after one changed nothing)
         self.stored: list[_Belief] = []  # the beliefs of the lower points (for sweeps)
         self.t_hsvi = 0.0  # CPU seconds in HSVI trials / in lower trials (time sharing)
         self.t_low = 0.0
@@ -766,14 +767,26 @@ class _Search:
         largest P(z)·(U − L), or None when there is none with a positive gap."""
         _, kids = _succ(self.m, b, a)
         best = None
+        cand = []
         for p, k in kids:
             if _bkey(k) in onpath:
                 continue
             g = p * (self.U(k) - self.L(k))
+            if g > 0:
+                cand.append((g, p, k))
             if best is None or g > best[0]:
                 best = (g, p, k)
         if best is None or best[0] <= 0:
             return None
+        if self.sample and len(cand) > 1 and all(math.isfinite(c[0]) for c in cand):
+            # the last trial changed nothing: the argmax would repeat its path; sample
+            # the observation by its weighted gap instead
+            tot = sum(c[0] for c in cand)
+            r = self.rng.random() * tot
+            for c in cand:
+                r -= c[0]
+                if r < 0:
+                    return c
         return best
 
     def trial(self, b: _Belief, thresh: float) -> None:
@@ -862,17 +875,20 @@ class _Search:
             # a trial that does not narrow the gap at the roots would repeat itself (points
             # added at shallow beliefs that do not lift b0): go deeper next time
             c0 = time.process_time()
-            self.trial(b, tgt * 0.5 * self.scale)
+            changed = self.trial(b, tgt * 0.5 * self.scale)
+            self.sample = not changed
             self.t_hsvi += time.process_time() - c0
             lo2, hi2 = self.bounds()
             if (hi2 - lo2) < (hi - lo) - 1e-9 * (1 + abs(hi - lo)):
                 self.scale = min(1.0, self.scale * 2.0)
             else:
                 self.scale = max(1e-3, self.scale * 0.25)
-                # the HSVI trial did not narrow the gap: give the lower bound's own trials
-                # (sampled, from the root of largest probability·L-weight) as much time
-                # (four times as much while the upper bound is more than twice the lower:
-                # HSVI's gap-driven trials then mostly chase an uninformative upper bound)
+            # an HSVI trial that added nothing repeats one path whose backups are all
+            # consistent (it would forever); an upper bound above twice the lower makes
+            # its gap-driven choices chase the uninformative upper bound. Then the lower
+            # bound's own sampled trials get as much CPU time as HSVI has had so far (four
+            # times as much in the second case).
+            if not changed or hi2 > 2.0 * lo2:
                 ratio = 4.0 if hi2 > 2.0 * lo2 else 1.0
                 while self.t_low < ratio * self.t_hsvi and time.monotonic() <= deadline:
                     r = self.rng.random() * sum(p for p, _ in self.roots)
