@@ -183,6 +183,28 @@ class _Model:
         got = self._blocks[key] = (cost, out)
         return got
 
+    def stacked(self, z: int, a: int):
+        """Return (z's, offsets, M^T stacked, reach^T stacked) of :meth:`blocks` (z, a): one
+        sparse product gives every successor class's unnormalised belief (and support)."""
+        key = (z, a)
+        got = self._stk.get(key) if hasattr(self, "_stk") else None
+        if got is not None:
+            return got
+        sp = self._sp
+        _, blocks = self.blocks(z, a)
+        zs = list(blocks)
+        offs = [0]
+        for z2 in zs:
+            offs.append(offs[-1] + len(self.cls[z2]))
+        if zs:
+            mt = sp.vstack([blocks[z2][1] for z2 in zs]).tocsr()
+            rb = sp.vstack([blocks[z2][2].T for z2 in zs]).tocsr()
+        else:
+            mt = rb = sp.csr_matrix((0, len(self.cls[z])))
+        got = (zs, offs, mt, rb)
+        self.__dict__.setdefault("_stk", {})[key] = got
+        return got
+
     def update(self, u: frozenset, a: int) -> dict:
         """Return {z: Update(U, z, a)} (exact supports)."""
         key = (u, a)
@@ -203,12 +225,48 @@ class _Model:
 
 
 class _Belief:
-    __slots__ = ("z", "u", "x", "idx", "succ", "lo")
+    __slots__ = ("z", "u", "x", "idx", "succ", "lo", "pr")
 
     def __init__(self, z, u, x, idx):
         self.z, self.u, self.x, self.idx = z, u, x, idx
         self.succ = {}
         self.lo = None  # _Lower's cache
+        self.pr = None  # _prune's cache
+
+
+PRUNE_MASS = 1e-4
+
+
+def _prune(m: "_Model", b: _Belief, mass: float = PRUNE_MASS) -> _Belief:
+    """Return b without its smallest entries of total mass ≤ ``mass``, renormalised (b
+    itself when nothing goes; cached). Lower points are stored at pruned beliefs.
+
+    Why: the sawtooth weight λ_j(b) = min_{s ∈ supp b_j} b(s)/b_j(s) is ruled by the
+    smallest entries of b_j; in noisy models entries decay geometrically along a play
+    (1e-300 after a few hundred steps, below float range), so a point at the full belief
+    lifts almost no other belief, and its float value need not pass the exact check.
+    Pruned, every kept entry is > mass/|supp b|, and a belief b the point came from
+    still gets λ ≥ 1 − mass. Any belief may be a point (its check uses its own exact
+    successors and the actions of ``lowercert.point_actions`` on its support), so this
+    costs no soundness.
+    """
+    got = b.pr
+    if got is not None:
+        return got
+    xs = b.x[b.idx]
+    order = np.argsort(xs, kind="stable")
+    k = int(np.searchsorted(np.cumsum(xs[order]), mass, side="right"))
+    if k == 0 or k >= len(xs):
+        b.pr = b
+        return b
+    keep = np.sort(b.idx[order[k:]])
+    x = np.zeros(len(b.x))
+    x[keep] = b.x[keep] / b.x[keep].sum()
+    st = m.cls[b.z]
+    nb = _Belief(b.z, frozenset(int(s) for s in st[keep]), x, keep)
+    nb.pr = nb
+    b.pr = nb
+    return nb
 
 
 def _bkey(b: _Belief):
@@ -220,21 +278,26 @@ def _succ(m: _Model, b: _Belief, a: int):
     got = b.succ.get(a)
     if got is not None:
         return got
-    cost, blocks = m.blocks(b.z, a)
-    upd = m.update(b.u, a)
+    cost, _ = m.blocks(b.z, a)
+    zs, offs, mt, rb = m.stacked(b.z, a)
     c = float(cost @ b.x)
     kids = []
-    for z2, u2 in upd.items():
-        if z2 in m.tobs:
-            continue
-        _, mt, _ = blocks[z2]
+    if zs:
         y = mt @ b.x
-        idx = m.local(z2, u2)
-        vals = np.maximum(y[idx], 1e-300)
-        pz = float(vals.sum())
-        x = np.zeros(len(m.cls[z2]))
-        x[idx] = vals / pz
-        kids.append((pz, _Belief(z2, u2, x, idx)))
+        ind = np.zeros(len(b.x))
+        ind[b.idx] = 1.0
+        reach = rb @ ind  # > 0 exactly on the successor supports (no underflow)
+        for k, z2 in enumerate(zs):
+            lo, hi = offs[k], offs[k + 1]
+            idx = np.flatnonzero(reach[lo:hi] > 0)
+            if not len(idx):
+                continue
+            vals = np.maximum(y[lo:hi][idx], 1e-300)
+            pz = float(vals.sum())
+            x = np.zeros(hi - lo)
+            x[idx] = vals / pz
+            u2 = frozenset(m.cls[z2][idx].tolist())
+            kids.append((pz, _Belief(z2, u2, x, idx)))
     got = b.succ[a] = (c, kids)
     return got
 
@@ -279,7 +342,7 @@ class _Lower:
         self.cz = {z: corner[st] for z, st in m.cls.items()}
         self.inv = {z: _Rows(len(st)) for z, st in m.cls.items()}
         self.pad = {z: _Rows(len(st)) for z, st in m.cls.items()}
-        self.delta: dict[int, list] = {z: [] for z in m.cls}  # per row
+        self.delta = {z: _Rows(1) for z in m.cls}  # per row (column 0)
         self.beliefs: dict[int, list] = {z: [] for z in m.cls}  # (u, x) of every point
         self.value: dict[int, list] = {z: [] for z in m.cls}
         self.index: dict = {}
@@ -298,14 +361,44 @@ class _Lower:
         if k < n:
             if n - k == 1:
                 lam = (b.x * self.inv[z].a[k] + self.pad[z].a[k]).min()
-                best = lam * self.delta[z][k]
+                best = lam * self.delta[z].a[k, 0]
             else:
                 lam = (b.x[None, :] * self.inv[z].a[k:n] + self.pad[z].a[k:n]).min(axis=1)
-                best = float((lam * np.asarray(self.delta[z][k:n])).max())
+                best = float((lam * self.delta[z].a[k:n, 0]).max())
             if best > got[1]:
                 got[1] = float(best)
             got[0] = n
         return got[2] + got[1]
+
+    def many(self, bs: list) -> list[float]:
+        """Return [L(b) for b in bs], the rows new to each belief evaluated in one array
+        operation per observation class (same values and caches as ``__call__``)."""
+        out = [0.0] * len(bs)
+        groups: dict[int, list[int]] = {}
+        for i, b in enumerate(bs):
+            got = b.lo
+            if got is None or got[3] is not self:
+                got = b.lo = [0, 0.0, float(self.cz[b.z] @ b.x), self]
+            if got[0] < self.inv[b.z].n:
+                groups.setdefault(b.z, []).append(i)
+            else:
+                out[i] = got[2] + got[1]
+        for z, ii in groups.items():
+            n = self.inv[z].n
+            if len(ii) == 1:
+                out[ii[0]] = self(bs[ii[0]])
+                continue
+            k = min(bs[i].lo[0] for i in ii)
+            X = np.array([bs[i].x for i in ii])
+            lam = (X[:, None, :] * self.inv[z].a[None, k:n] + self.pad[z].a[None, k:n]).min(axis=2)
+            best = (lam * self.delta[z].a[k:n, 0][None, :]).max(axis=1)
+            for r, i in enumerate(ii):
+                got = bs[i].lo
+                if best[r] > got[1]:
+                    got[1] = float(best[r])
+                got[0] = n
+                out[i] = got[2] + got[1]
+        return out
 
     rows = 0  # rows added so far (any class): the version of L
 
@@ -313,12 +406,16 @@ class _Lower:
         self.rows += 1
         self.inv[z].add(inv)
         self.pad[z].add(pad)
-        self.delta[z].append(d)
+        self.delta[z].add(d)
 
-    def add(self, b: _Belief, v: float) -> None:
+    def add(self, b: _Belief, v: float) -> bool:
+        """Add the point (b, v) or raise b's value to v; True when b is a new point."""
         z = b.z
         x = b.x
-        key = _bkey(b)
+        # the exact float belief: a key rounded to 9 decimals would merge beliefs that
+        # differ in tiny entries, and store the value of one at the other's x (λ depends
+        # on the ratios of tiny entries, so such a point need not pass the check)
+        key = (b.u, x[b.idx].tobytes())
         row = self.index.get(key)
         if row is not None:
             if v > self.value[z][row]:
@@ -327,7 +424,7 @@ class _Lower:
                 pos = px > 0
                 self._row(z, np.where(pos, 1.0 / np.where(pos, px, 1.0), 0.0),
                           np.where(pos, 0.0, np.inf), v - float(self.cz[z] @ px))
-            return
+            return False
         self.index[key] = len(self.value[z])
         pos = x > 0
         self._row(z, np.where(pos, 1.0 / np.where(pos, x, 1.0), 0.0), np.where(pos, 0.0, np.inf),
@@ -335,6 +432,7 @@ class _Lower:
         self.beliefs[z].append((b.u, x.copy()))
         self.value[z].append(v)
         self.count += 1
+        return True
 
 
 class _Upper:
@@ -572,6 +670,13 @@ class _Search:
         self.trials = 0
         self.deadline = None
         self.scale = 1.0  # threshold multiplier, lowered when trials stop changing anything
+        self.rng = np.random.default_rng(0)
+        self.lower_trials = 0
+        self.sample = False  # HSVI trials sample observations (after one changed nothing)
+        self.stored: list[_Belief] = []  # the beliefs of the lower points (for sweeps)
+        self.t_hsvi = 0.0  # CPU seconds in HSVI trials / in lower trials (time sharing)
+        self.t_low = 0.0
+        self.t_sweep = 0.0
 
     def bounds(self) -> tuple[float, float]:
         lo = sum(p * self.L(b) for p, b in self.roots)
@@ -581,6 +686,12 @@ class _Search:
     def target_gap(self, lo: float) -> float:
         return self.eps * lo if self.mode == "mult" else self.eps
 
+    def acts(self, u) -> tuple[int, ...]:
+        """Allow(u), or for a pruned support the actions ``lowercert.point_actions`` checks."""
+        from .lowercert import point_actions
+
+        return point_actions(self.problem, self.win, u)
+
     def q_lower(self, b: _Belief):
         """Return (min_a Q_L(b, a), argmin) over Allow(supp b); cached until L changes."""
         L = self.L
@@ -588,11 +699,14 @@ class _Search:
         if got is not None and got[3] is L and len(got) > 4 and got[4] == L.rows:
             return got[5]
         best = None
-        for a in self.win.allow[b.u]:
-            c, kids = _succ(self.m, b, a)
+        per = [(a, *_succ(self.m, b, a)) for a in self.acts(b.u)]
+        vals = L.many([k for _, _, kids in per for _, k in kids])
+        r = 0
+        for a, c, kids in per:
             q = c
-            for p, k in kids:
-                q += p * L(k)
+            for p, _ in kids:
+                q += p * vals[r]
+                r += 1
             if best is None or q < best[0]:
                 best = (q, a)
         L(b)  # make sure b.lo is L's cache entry
@@ -600,9 +714,26 @@ class _Search:
         return best
 
     def backup_lower(self, b: _Belief) -> None:
+        """Add the point (b', min_a Q_L(b', a)) at b' = the pruned b (:func:`_prune`)."""
+        b = _prune(self.m, b)
         q, _ = self.q_lower(b)
         if q > self.L(b) + 1e-9 * (1 + abs(q)):
-            self.L.add(b, q)
+            if self.L.add(b, q):
+                self.stored.append(b)
+
+    def sweep(self, deadline: float | None = None) -> int:
+        """Back up every stored point once, newest first (PBVI-style: lifts found deep
+        in one trial reach the points of other trials). Returns the number raised."""
+        n = 0
+        rows = self.L.rows
+        for i in range(len(self.stored) - 1, -1, -1):
+            if deadline is not None and (i & 31) == 0 and time.monotonic() > deadline:
+                break
+            self.backup_lower(self.stored[i])
+            if self.L.rows != rows:
+                rows = self.L.rows
+                n += 1
+        return n
 
     def backup_upper(self, b: _Belief) -> None:
         cur = self.U(b)
@@ -631,14 +762,26 @@ class _Search:
         largest P(z)·(U − L), or None when there is none with a positive gap."""
         _, kids = _succ(self.m, b, a)
         best = None
+        cand = []
         for p, k in kids:
             if _bkey(k) in onpath:
                 continue
             g = p * (self.U(k) - self.L(k))
+            if g > 0:
+                cand.append((g, p, k))
             if best is None or g > best[0]:
                 best = (g, p, k)
         if best is None or best[0] <= 0:
             return None
+        if self.sample and len(cand) > 1 and all(math.isfinite(c[0]) for c in cand):
+            # the last trial changed nothing: the argmax would repeat its path; sample
+            # the observation by its weighted gap instead
+            tot = sum(c[0] for c in cand)
+            r = self.rng.random() * tot
+            for c in cand:
+                r -= c[0]
+                if r < 0:
+                    return c
         return best
 
     def trial(self, b: _Belief, thresh: float) -> None:
@@ -683,6 +826,37 @@ class _Search:
         self.trials += 1
         return (self.L.count, len(self.U.nodes)) != before
 
+    def lower_trial(self, b: _Belief) -> bool:
+        """One trial for the lower bound only (RTDP-Bel): the action greedy for Q_L, the
+        next belief *sampled* by its probability P(z | b, a) (reaching T ends the trial),
+        then lower backups back up the path. Unlike the HSVI trial it needs no upper bound
+        (useless when U ≫ L) and, being random, does not repeat one path once that path
+        is consistent. Returns whether L changed."""
+        rows0 = self.L.rows
+        path = []
+        for _ in range(self.max_depth):
+            b = _prune(self.m, b)
+            _, a = self.q_lower(b)
+            self.backup_lower(b)
+            path.append(b)
+            _, kids = _succ(self.m, b, a)
+            r = self.rng.random()
+            nxt = None
+            for p, k in kids:
+                r -= p
+                if r < 0:
+                    nxt = k
+                    break
+            if nxt is None:
+                break
+            b = nxt
+            if self.deadline is not None and time.monotonic() > self.deadline:
+                break
+        for bb in reversed(path):
+            self.backup_lower(bb)
+        self.lower_trials += 1
+        return self.L.rows != rows0
+
     def run(self, deadline: float, progress=None, t_start: float = 0.0,
             goal: float = 0.5) -> None:
         self.deadline = deadline
@@ -695,12 +869,41 @@ class _Search:
             p, b = max(self.roots, key=lambda r: r[0] * (self.U(r[1]) - self.L(r[1])))
             # a trial that does not narrow the gap at the roots would repeat itself (points
             # added at shallow beliefs that do not lift b0): go deeper next time
-            self.trial(b, tgt * 0.5 * self.scale)
+            c0 = time.process_time()
+            changed = self.trial(b, tgt * 0.5 * self.scale)
+            self.sample = not changed
+            self.t_hsvi += time.process_time() - c0
             lo2, hi2 = self.bounds()
             if (hi2 - lo2) < (hi - lo) - 1e-9 * (1 + abs(hi - lo)):
                 self.scale = min(1.0, self.scale * 2.0)
             else:
                 self.scale = max(1e-3, self.scale * 0.25)
+            # an HSVI trial that added nothing repeats one path whose backups are all
+            # consistent (it would forever); an upper bound above twice the lower makes
+            # its gap-driven choices chase the uninformative upper bound. Then the lower
+            # bound's own sampled trials get as much CPU time as HSVI has had so far (four
+            # times as much in the second case).
+            if not changed or hi2 > 2.0 * lo2:
+                ratio = 4.0 if hi2 > 2.0 * lo2 else 1.0
+                while self.t_low < ratio * self.t_hsvi and time.monotonic() <= deadline:
+                    r = self.rng.random() * sum(p for p, _ in self.roots)
+                    for p, rb in self.roots:
+                        r -= p
+                        if r < 0:
+                            break
+                    c0 = time.process_time()
+                    self.lower_trial(rb)
+                    self.t_low += time.process_time() - c0
+                    if self.t_sweep < 0.25 * self.t_low:  # a quarter of that for sweeps
+                        c0 = time.process_time()
+                        self.sweep(deadline)
+                        self.t_sweep += time.process_time() - c0
+                    now = time.monotonic()
+                    if progress is not None and now - last > 1.0:
+                        last = now
+                        lo, hi = self.bounds()
+                        progress(BoundsStep(self.trials, lo, hi, now - t_start, self.L.count,
+                                            len(self.U.nodes)))
             now = time.monotonic()
             if progress is not None and now - last > 1.0:
                 last = now
