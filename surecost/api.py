@@ -90,6 +90,25 @@ def _win(problem: Problem, engine: str, time_limit=None):
     return solve_win(problem)
 
 
+def _bounds_state_win(problem: Problem, engine: str):
+    """The state-level Win (``statewin.py``) for ``--method bounds`` on models the BDD
+    engine would explore, when every non-target state is winning: then no support needs
+    to be listed (the class and anchor controllers work on full observation classes, and
+    bounds certificates carry the ``state_win`` block). Noisy Hallway: 0.1 s instead of
+    about 5 s of support exploration inside the time limit. None otherwise."""
+    from surecost.symbolic import winning
+
+    if engine == "explicit" or problem.n_states <= 200 or \
+            problem.n_states > winning.STATEWIN_MIN_STATES:
+        return None  # tiny models: supports are cheap; big ones: analyze() tries it anyway
+    from surecost.symbolic.statewin import state_win
+
+    got = state_win(problem)
+    if got is None or not set(range(problem.n_states)) - set(problem.target) <= got.w_states:
+        return None
+    return got
+
+
 def _f(x):
     """Float for JSON; ∞ as the string "inf" (strict JSON has no Infinity)."""
     return "inf" if x == math.inf else float(x)
@@ -236,7 +255,9 @@ def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
     start = time.monotonic()
     problem = problem_of(model_or_problem, prop, constants)
     t0 = time.monotonic()
-    win = _win(problem, engine, time_limit)
+    win = _bounds_state_win(problem, engine) if method == "bounds" else None
+    if win is None:
+        win = _win(problem, engine, time_limit)
     t_win = time.monotonic() - t0
     base = dict(problem=problem, epsilon=eps, mode=mode, method=method, win=win,
                 seconds_win=t_win)

@@ -44,7 +44,7 @@ checks are all-or-nothing and the lower one costs time per point, so every check
 is measured; the first search chunk is short (a fifth of what is left, or less when a
 guess of 20 ms a point says its check would pass the deadline), later chunks stop when
 the predicted cost of certifying their points (the line through the last two measured
-checks, ×1.3) would pass the deadline. After the last lower check the remaining time goes
+checks, new points ×2) would pass the deadline. After the last lower check the remaining time goes
 to the search for the upper bound, whose check is cheap and is made alone. Every check
 gets the deadline itself, so the solve returns within about a second of the limit.
 
@@ -883,8 +883,8 @@ class _Search:
             # its gap-driven choices chase the uninformative upper bound. Then the lower
             # bound's own sampled trials get as much CPU time as HSVI has had so far (four
             # times as much in the second case).
-            if not changed or hi2 > 2.0 * lo2:
-                ratio = 4.0 if hi2 > 2.0 * lo2 else 1.0
+            if True:
+                ratio = 4.0
                 while self.t_low < ratio * self.t_hsvi and time.monotonic() <= deadline:
                     r = self.rng.random() * sum(p for p, _ in self.roots)
                     for p, rb in self.roots:
@@ -1654,10 +1654,25 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     bottom = _Bottom(m, win, upper, fv)
     upper.bottom = bottom
     stats["bottom"] = []
-    for kind in ("class", "support"):
+    lower = _Lower(m, fv)
+    search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
+    # class controller, then the belief-anchor controller (bottom.anchor_controller: follows
+    # the belief through anchors, falls back to the class controller's nodes; only when the
+    # class controller exists), then the support controller — with a short share once the
+    # anchor controller is in (on the noisy Hallway its ~4000 support nodes are worth ~700
+    # against the anchors' ~17 and took 15 s of a 50 s limit before the search could start)
+    for kind in ("class", "anchor", "support"):
         t_sup = time.monotonic()
+        if kind == "anchor":
+            if ANCHOR and any(b["kind"] == "class" for b in stats["bottom"]):
+                _anchor_bottom(m, bottom, fv, search.roots, stats,
+                               None if deadline is None else t_sup + 0.25 * left(),
+                               None if deadline is None else t_sup + 0.45 * left())
+            continue
+        anchored = any(b["kind"] == "anchor" for b in stats["bottom"])
         sdead = None if deadline is None else t_sup + (
             min(0.2 * left(), max(0.05 * left(), 5.0)) if kind == "class"
+            else min(0.05 * left(), 3.0) if anchored
             else min(0.2 * left(), 10.0 + 0.05 * left()))
         try:
             if kind == "class":
@@ -1676,15 +1691,6 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                 "pairs": got[1].npair, "cycling": int(sum(1 for c in got[1].ctrl if len(c) > 1)),
                 "seconds": round(time.monotonic() - t_sup, 3)})
     stats["t_bottom"] = round(time.monotonic() - start, 3)
-    lower = _Lower(m, fv)
-    search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
-    # the belief-anchor controller (bottom.anchor_controller: follows the belief through
-    # anchors, falls back to the class controller's nodes): when the class controller exists
-    if ANCHOR and any(b["kind"] == "class" for b in stats["bottom"]):
-        now = time.monotonic()
-        _anchor_bottom(m, bottom, fv, search.roots, stats,
-                       None if deadline is None else now + 0.25 * left(),
-                       None if deadline is None else now + 0.45 * left())
 
     # the measured cost of the exact checks: "upper": (s, nodes), "lower": [(s, points)]
     # of the checks with points, "lower0": s with no points. With a time limit the search
@@ -1697,8 +1703,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
 
     def est_lower() -> float:
         """Predicted seconds of the lower check for the current points: the last check's
-        time ×1.1 plus the new points at the slope of the line through the last two
-        measured checks (through the no-point check with one), ×1.3."""
+        time ×1.2 plus the new points at the slope of the line through the last two
+        measured checks (through the no-point check with one), ×2, plus 0.5 s."""
         t0l = ccost.get("lower0", 0.0)
         ms = ccost["lower"]
         n = lower.count
@@ -1710,8 +1716,10 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             t1, n1 = ms[-2]
             per = max(0.0, (t2 - t1) / (n2 - n1), 0.25 * per)
         # re-checking the n2 points of the last check costs at most its time (the compiled
-        # integer rows are cached); the new points cost ``per`` each, with a 30 % margin
-        return 1.1 * t2 + 1.3 * per * max(0, n - n2)
+        # integer rows are cached); the new points cost ``per`` each, doubled (a check
+        # that misses the deadline certifies nothing: on the loaded 2-core machine the
+        # ×1.3 margin lost the whole last check of a noisy-Hallway run)
+        return 1.2 * t2 + 2.0 * per * max(0, n - n2) + 0.5
 
     def certify(udead, ldead, with_lower=True):
         """Certify the current controller (until ``udead``) and, unless ``with_lower`` is
