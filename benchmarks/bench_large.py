@@ -450,8 +450,14 @@ def section(body: str, T: float, repeat: int, storm: bool, remarks=(),
         "*ours*: `api.winning(engine=\"bdd\")` timed alone (Win/Allow and the σ_allow "
         f"chain check; limit {T:g} s; when it does not finish, solve is not run: its own "
         f"Win/Allow would not finish either), then `api.solve(method=\"{method}\", "
-        f"time_limit={T:g})`: certified exact "
-        "bounds, lower = T_k, upper = exact value of σ*_k (σ_allow after k steps). *Storm*: "
+        f"time_limit={T:g}"
+        + (")`: certified exact bounds, lower = T_k, upper = exact value of σ*_k (σ_allow "
+           "after k steps). " if method == "paper" else
+           ", epsilon=1/1000)` (a small ε, so the search uses the whole time): certified "
+           "exact bounds, lower = a sawtooth sub-solution at b0, upper = the exact value of a "
+           "finite-state controller on its product chain (both checked in integers; the "
+           "solve counts its own Win/Allow inside the limit). ")
+        + "*Storm*: "
         "half the time for `verify_with_belief_unfolding` (upper; exploration 60 % of it) "
         "and half for `verify_with_belief_discretization` (lower; resolutions 2, 3, 4, 6, 8, … "
         "until the time is up, the best counts); doubles. A computation still running at "
