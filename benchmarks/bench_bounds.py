@@ -131,34 +131,31 @@ finite-state controller on its product chain; both re-checked exactly before bei
 Gap = (upper − lower)/lower. Wall time excludes parsing; CPU includes it."""
 
 
-NOTES = """Notes (rows measured at commits 35844fa–962ee2a, 2026-12-13; each row one run).
+NOTES = """Notes (rows measured at 3dc3a39, 2026-12-13; each row one run; the long rows with
+`--limit 300`, i.e. 5 of the issue's 10 minutes, because ten-minute runs of all six did not fit
+the session).
 - Fig. 3, the cheese maze and F(3) have a finite reachable belief MDP: the paper's exact
   closure gives the values, which pass the sub-solution check, so lower = upper exactly
   (F(3): 3·2^30 − 2). F(3)'s time is almost all in `iteration.solve_closed`'s float value
   iteration that seeds its policy iteration (values near 3·10^9 converge slowly), not in
   the bounds code.
-- Grid 4×3 (unit): certified gap ≤ 2 % well within 60 s (the paper's Algorithm 1 stalls at
-  [3.26, 9.22] after 40 s; Storm: lower 3.80, no upper bound). It takes more CPU than the
-  earlier 9.3 s: trials now go down to a path-weighted gap (this ended a livelock on
-  Hallway), so each trial does more backups.
-- RockSample (our cost version, `benchmarks/models/rocksample_*.prism`): [4,4] is certified
-  within 10 % in seconds. [5,5] and [5,7] (10 min) and [7,8] (150 s, `--limit 150`) are
-  not: their certified lower bounds now follow the float search (exact check in integers
-  with one witness point per successor, `symbolic/lowercert.py`; before, the lower bound
-  stayed at the corner bound 11 on [5,5]), but the search itself has not closed the gap.
-  RockSample[7,8] at 150 s is tighter than Storm's 50 s interval on both sides
-  (Storm [21.25, 70.19], see `large-bounds`).
-- Hallway / Hallway2 (noisy observations, the file's start, goal absorbing, cost 1 per
-  step including the initial step), `--limit 150`: the certified lower bound is above the
-  corner bound but below Storm's, and the certified upper bound stays in the hundreds: the
-  controller's leaves continue with support-based bottom nodes whose values are ~500–700
-  (noisy beliefs never shrink their support, so single actions per support are poor);
-  re-pointing the search's nodes with cycles (policy iteration on the controller) helps
-  only a little (Hallway 751 → 697). An earlier 10-minute Hallway run (commit ea8514c)
-  reached upper 71.65 with the bottom controller since replaced (at a 90 s limit that code
-  gave 1018: its setup took most of the time). The 10 % target is not met on them.
-- Wall-clock times were taken with other CPU jobs on the 2 cores (load column in the JSON
-  lines): compare CPU s."""
+- Grid 4×3 (unit): certified gap 0.52 % in 1.4 s CPU (was 1.02 % in 26 s: lower-only
+  sampled trials and the batched sawtooth). The paper's Algorithm 1 stalls at [3.26, 9.22]
+  after 40 s; Storm: lower 3.80, no upper bound.
+- Noisy Hallway / Hallway2 (the file's start, goal absorbing, cost 1 per step including the
+  initial step): the upper bound now comes from the belief-anchor controller
+  (`bottom.anchor_controller`: point anchors = a most-likely-state controller plus beliefs
+  met from the roots, QMDP actions, nearest-anchor transitions, improvement rounds),
+  certified on its product chain: Hallway 16.8, Hallway2 268.9 (was 697 and 1102 at 150 s).
+  These rows use the file's start distribution; with the uniform non-goal start of
+  `large-bounds` Hallway2 gets ≈ 105 (300 s: [17.47, 104.88]). The gaps are 23 % and
+  ~1400 %: the 10 % target is not met on them.
+- RockSample: [4,4] meets 10 % in seconds. [5,5], [5,7], [7,8] do not within 5 min; their
+  upper bounds barely move after the first minute (the class/support controllers plus
+  search nodes), and lower-only trials now take 4/5 of the search time (which lifted the
+  Hallway lower bounds above Storm's at 50 s, see `large-bounds`), so the upper side gets
+  less. Every row's certificate is written and checked in the `check-rows` section.
+- Wall-clock times were taken with other CPU jobs on the 2 cores: compare CPU s."""
 
 
 def main(argv=None) -> int:
