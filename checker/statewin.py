@@ -124,7 +124,7 @@ class StateWinMixin:
 
     def ob_state_win_supports(self):
         """Listed supports: winning iff ⊆ W; Allow(U) = {a | post(U, a) ⊆ W} ≠ ∅."""
-        p, w = self.problem, self.sw_w
+        w = self.sw_w
         self.allow: dict[int, tuple[int, ...]] = {}  # (bounds obligations read it)
         for u, entry in enumerate(self.cert["supports"]):
             sts = self.sup[u]

@@ -529,7 +529,7 @@ def _float_corners(problem, good: set[int], budget_s: float = 5.0) -> np.ndarray
     """Value iteration from 0 on the fully observable MDP over ``good`` states (floats)."""
     n = problem.n_states
     target = problem.target
-    srcs, acts, dsts, ps, costs = [], [], [], [], {}
+    srcs, dsts, ps, costs = [], [], [], {}
     pairs = []
     for s in sorted(good):
         for a, dist in problem.succ[s].items():

@@ -305,4 +305,3 @@ def encode(problem, backend: str | None = None, bdd: BDDOps | None = None) -> En
         seconds={"cubes": t1 - t0, "transitions": t2 - t1, "sets": t3 - t2},
         _cubes=cubes,
     )
-    return enc

@@ -162,7 +162,6 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
     im = _intmodel(m)
     D, Lsc = im.D, im.L
     obs = problem.obs
-    target = problem.target
     sc = 1 << SCALE_BITS
     Q = lcm(sc, *(Fraction(v).denominator for v in corners.values()))
     qc = [0] * problem.n_states
