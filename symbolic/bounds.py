@@ -879,37 +879,36 @@ class _Search:
             else:
                 self.scale = max(1e-3, self.scale * 0.25)
             # an HSVI trial that added nothing repeats one path whose backups are all
-            # consistent (it would forever); an upper bound above twice the lower makes
-            # its gap-driven choices chase the uninformative upper bound. Then the lower
-            # bound's own sampled trials get as much CPU time as HSVI has had so far (four
-            # times as much in the second case).
-            if True:
-                ratio = 4.0
-                while self.t_low < ratio * self.t_hsvi and time.monotonic() <= deadline:
-                    r = self.rng.random() * sum(p for p, _ in self.roots)
-                    for p, rb in self.roots:
-                        r -= p
-                        if r < 0:
-                            break
+            # consistent (it would forever), and its gap-driven choices chase the upper
+            # bound. So the lower bound's own sampled trials get four times the CPU time
+            # HSVI has had so far (this lifted the Hallway lower bounds above Storm's at
+            # 50 s; it leaves less time to the upper side on RockSample).
+            while self.t_low < 4.0 * self.t_hsvi and time.monotonic() <= deadline:
+                r = self.rng.random() * sum(p for p, _ in self.roots)
+                for p, rb in self.roots:
+                    r -= p
+                    if r < 0:
+                        break
+                c0 = time.process_time()
+                self.lower_trial(rb)
+                self.t_low += time.process_time() - c0
+                if self.t_sweep < 0.25 * self.t_low:  # a quarter of that for sweeps
                     c0 = time.process_time()
-                    self.lower_trial(rb)
-                    self.t_low += time.process_time() - c0
-                    if self.t_sweep < 0.25 * self.t_low:  # a quarter of that for sweeps
-                        c0 = time.process_time()
-                        self.sweep(deadline)
-                        self.t_sweep += time.process_time() - c0
-                    now = time.monotonic()
-                    if progress is not None and now - last > 1.0:
-                        last = now
-                        lo, hi = self.bounds()
-                        progress(BoundsStep(self.trials, lo, hi, now - t_start, self.L.count,
-                                            len(self.U.nodes)))
-            now = time.monotonic()
-            if progress is not None and now - last > 1.0:
-                last = now
-                lo, hi = self.bounds()
-                progress(BoundsStep(self.trials, lo, hi, now - t_start, self.L.count,
-                                    len(self.U.nodes)))
+                    self.sweep(deadline)
+                    self.t_sweep += time.process_time() - c0
+                last = self._progress(progress, last, t_start)
+            last = self._progress(progress, last, t_start)
+
+    def _progress(self, progress, last: float, t_start: float) -> float:
+        """Report the float bounds when a second has passed since ``last``; return the new
+        time of the last report."""
+        now = time.monotonic()
+        if progress is None or now - last <= 1.0:
+            return last
+        lo, hi = self.bounds()
+        progress(BoundsStep(self.trials, lo, hi, now - t_start, self.L.count,
+                            len(self.U.nodes)))
+        return now
 
 
 # ---------------------------------------------------------------------------------------

@@ -406,6 +406,16 @@ BOUNDS_OPS = ["point_up", "point_up", "point_target", "point_sum", "point_state"
               "fsc_next_drop", "fsc_action", "fsc_initial", "leaves", "continue"]
 
 
+def _assert_rejected(rep, base, op) -> None:
+    """A bounds mutant is NOT VERIFIED by an obligation (not by a crash caught as malformed
+    evidence), or UNKNOWN by the schema."""
+    assert rep.verdict in (NOT_VERIFIED, UNKNOWN), (base, op, rep.lines())
+    assert not any("malformed evidence" in why for _, _, why in rep.obligations), (
+        base, op, rep.lines())
+    if rep.verdict == UNKNOWN:
+        assert rep.error.startswith("schema:"), (base, op, rep.error)
+
+
 def test_bounds_mutants_are_all_killed():
     rng = random.Random(20261214)
     total, per_op = 0, Counter()
@@ -431,11 +441,7 @@ def test_bounds_mutants_are_all_killed():
                 continue
             op, mc, mb = m
             rep = recheck(mc, name, problem, mb)
-            assert rep.verdict in (NOT_VERIFIED, UNKNOWN), (base, op, rep.lines())
-            assert not any("malformed evidence" in why for _, _, why in rep.obligations), (
-                base, op, rep.lines())
-            if rep.verdict == UNKNOWN:
-                assert rep.error.startswith("schema:"), (base, op, rep.error)
+            _assert_rejected(rep, base, op)
             per_op[op] += 1
             made += 1
             total += 1
@@ -522,11 +528,7 @@ def test_state_win_bounds_mutants_are_all_killed():
                 continue
             op, mc, mb = m
             rep = sw_recheck(mc, problem, path, mb)
-            assert rep.verdict in (NOT_VERIFIED, UNKNOWN), (base, op, rep.lines())
-            assert not any("malformed evidence" in why for _, _, why in rep.obligations), (
-                base, op, rep.lines())
-            if rep.verdict == UNKNOWN:
-                assert rep.error.startswith("schema:"), (base, op, rep.error)
+            _assert_rejected(rep, base, op)
             per_op[op] += 1
             made += 1
             total += 1
