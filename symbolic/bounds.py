@@ -1660,19 +1660,10 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     # class controller exists), then the support controller — with a short share once the
     # anchor controller is in (on the noisy Hallway its ~4000 support nodes are worth ~700
     # against the anchors' ~17 and took 15 s of a 50 s limit before the search could start)
-    for kind in ("class", "anchor", "support"):
+    def kind_of(kind: str, share: float) -> bool:
+        """Build the class or support controller within ``share`` seconds; True if it came."""
         t_sup = time.monotonic()
-        if kind == "anchor":
-            if ANCHOR and any(b["kind"] == "class" for b in stats["bottom"]):
-                _anchor_bottom(m, bottom, fv, search.roots, stats,
-                               None if deadline is None else t_sup + 0.25 * left(),
-                               None if deadline is None else t_sup + 0.45 * left())
-            continue
-        anchored = any(b["kind"] == "anchor" for b in stats["bottom"])
-        sdead = None if deadline is None else t_sup + (
-            min(0.2 * left(), max(0.05 * left(), 5.0)) if kind == "class"
-            else min(0.05 * left(), 3.0) if anchored
-            else min(0.2 * left(), 10.0 + 0.05 * left()))
+        sdead = None if deadline is None else t_sup + share
         try:
             if kind == "class":
                 sup = class_supports(m, win)
@@ -1683,12 +1674,24 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             got = None if sup is None else support_controller(m, win, sup, fv, sdead)
         except RuntimeError:
             got = None
-        if got is not None:
-            preload_arrays(bottom, *got)
-            stats["bottom"].append({
-                "kind": kind, "supports": len(got[0].sup), "nodes": got[1].nnode,
-                "pairs": got[1].npair, "cycling": int(sum(1 for c in got[1].ctrl if len(c) > 1)),
-                "seconds": round(time.monotonic() - t_sup, 3)})
+        if got is None:
+            return False
+        preload_arrays(bottom, *got)
+        stats["bottom"].append({
+            "kind": kind, "supports": len(got[0].sup), "nodes": got[1].nnode,
+            "pairs": got[1].npair, "cycling": int(sum(1 for c in got[1].ctrl if len(c) > 1)),
+            "seconds": round(time.monotonic() - t_sup, 3)})
+        return True
+
+    anchored = False
+    if kind_of("class", min(0.2 * left(), max(0.05 * left(), 5.0))) and ANCHOR:
+        now = time.monotonic()
+        _anchor_bottom(m, bottom, fv, search.roots, stats,
+                       None if deadline is None else now + 0.25 * left(),
+                       None if deadline is None else now + 0.45 * left())
+        anchored = any(b["kind"] == "anchor" for b in stats["bottom"])
+    kind_of("support", min(0.05 * left(), 3.0) if anchored
+            else min(0.2 * left(), 10.0 + 0.05 * left()))
     stats["t_bottom"] = round(time.monotonic() - start, 3)
 
     # the measured cost of the exact checks: "upper": (s, nodes), "lower": [(s, points)]
