@@ -64,7 +64,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="stop when gap <= E*lower (mult, default) or gap <= E (add)")
     p.add_argument("--method", choices=["paper", "bounds"], default="paper",
                    help="paper: Algorithm 1; bounds: tighter certified bounds")
-    p.add_argument("--time-limit", type=float, metavar="S", help="stop after S seconds (exit 3)")
+    p.add_argument("--time-limit", type=float, metavar="S",
+                   help="stop each property's solve after S seconds, model building not "
+                        "counted (exit 3)")
     p.add_argument("--max-beliefs", type=int, metavar="N", help="stop past N beliefs (exit 3)")
     p.add_argument("--max-k", type=int, metavar="K", help="stop after horizon K (exit 3)")
     p.add_argument("--cert", metavar="FILE", help="write a proof certificate (JSON)")
