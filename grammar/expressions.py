@@ -103,6 +103,7 @@ def literal_value(e: ast.Expr):
 
 
 _CHAIN = ("&", "|", "+", "-", "*")
+_BOOLEAN = ("=>", "<=>", "=", "!=", "<", "<=", ">", ">=")  # binary operators with bool values
 _ARITH = {"+": operator.add, "-": operator.sub, "*": operator.mul}
 _BINARY = {
     "=>": lambda a, b: (not _to_bool(a)) or _to_bool(b),
@@ -118,15 +119,18 @@ class Compiler:
 
     ``variables`` maps a variable name to its index in the valuation; ``constants`` to
     its (already evaluated) value; ``formulas`` to an AST that is expanded in place;
-    ``labels`` (properties only) to the frozenset of states where the label holds.
+    ``labels`` (properties only) to the frozenset of states where the label holds;
+    ``bools`` names the variables whose values are always bools (their uses need no check).
     """
 
     def __init__(self, source: str, variables: Mapping[str, int] | None = None,
                  constants: Mapping[str, object] | None = None,
                  formulas: Mapping[str, ast.Expr] | None = None,
                  labels: Mapping[str, frozenset[int]] | None = None,
-                 context: Callable[[int, int], str | None] | None = None):
+                 context: Callable[[int, int], str | None] | None = None,
+                 bools: frozenset[str] = frozenset()):
         self.source = source
+        self.bools = bools  # variables whose values are Python bools in every valuation
         self.variables = dict(variables or {})
         self.constants = dict(constants or {})
         self.formulas = dict(formulas or {})
@@ -137,6 +141,16 @@ class Compiler:
         self._formula_code: dict[str, str] = {}
         self._expanding: list[str] = []
         self._values: dict[str, object] = {}
+        self._bool: set[str] = set()  # texts whose value is a bool by construction
+
+    def _bt(self, text: str) -> str:
+        """``text`` as a checked boolean: ``_b(text)`` unless it is a bool by construction
+        (a comparison, a connective, a label, a literal), which saves the call per state."""
+        return text if text in self._bool else f"_b({text})"
+
+    def _boolean(self, text: str) -> str:
+        self._bool.add(text)
+        return text
 
     def error(self, message: str, node, label: str | None = None) -> ModelError:
         line, col = getattr(node, "line", 0) or None, getattr(node, "column", 0) or None
@@ -146,6 +160,7 @@ class Compiler:
     def _const(self, value) -> str:
         if type(value) is bool:
             text = "True" if value else "False"
+            self._bool.add(text)
         elif type(value) is int:
             text = f"({value})"
         else:
@@ -193,11 +208,12 @@ class Compiler:
                 name = f"_L{len(self._pool_ids)}"
                 self._pool_ids[key] = name
                 self.pool[name] = self.labels[e.name]
-            return f"(s in {self._pool_ids[key]})"
+            return self._boolean(f"(s in {self._pool_ids[key]})")
         if isinstance(e, ast.Unary):
             a = self.code(e.arg)
             if e.op == "!":
-                return self._fold(lambda x: not _to_bool(x), [a], f"(not _b({a}))")
+                return self._boolean(self._fold(lambda x: not _to_bool(x), [a],
+                                                f"(not {self._bt(a)})"))
             return self._fold(operator.neg, [a], f"(-{a})")
         if isinstance(e, ast.Binary) and e.op in _CHAIN:
             # a left-leaning chain a | b | c ... becomes one flat Python expression, so that
@@ -213,7 +229,8 @@ class Compiler:
                 glue = " and " if e.op == "&" else " or "
                 fn = ((lambda *xs: all(map(_to_bool, xs))) if e.op == "&"
                       else (lambda *xs: any(map(_to_bool, xs))))
-                return self._fold(fn, texts, "(" + glue.join(f"_b({t})" for t in texts) + ")")
+                return self._boolean(self._fold(fn, texts,
+                                                "(" + glue.join(map(self._bt, texts)) + ")"))
             opf = _ARITH[e.op]
             return self._fold(lambda *xs: functools.reduce(opf, xs), texts,
                               "(" + f" {e.op} ".join(texts) + ")")
@@ -221,20 +238,21 @@ class Compiler:
             a, b = self.code(e.left), self.code(e.right)
             op = e.op
             if op == "=>":
-                text = f"((not _b({a})) or _b({b}))"
+                text = f"((not {self._bt(a)}) or {self._bt(b)})"
             elif op == "<=>":
-                text = f"(_b({a}) == _b({b}))"
+                text = f"({self._bt(a)} == {self._bt(b)})"
             elif op == "=":
                 text = f"({a} == {b})"
             elif op == "/":
                 text = f"_div({a}, {b})"
             else:
                 text = f"({a} {op} {b})"
-            return self._fold(_BINARY[op], [a, b], text)
+            text = self._fold(_BINARY[op], [a, b], text)
+            return self._boolean(text) if op in _BOOLEAN else text
         if isinstance(e, ast.Ite):
             c, t, o = self.code(e.cond), self.code(e.then), self.code(e.other)
             return self._fold(lambda x, y, z: y if _to_bool(x) else z, [c, t, o],
-                              f"({t} if _b({c}) else {o})")
+                              f"({t} if {self._bt(c)} else {o})")
         if isinstance(e, ast.Call):
             texts = [self.code(x) for x in e.args]
             return self._fold(_HELPERS["_" + e.func], texts, f"_{e.func}({', '.join(texts)})")
@@ -243,7 +261,8 @@ class Compiler:
     def _ident(self, e: ast.Ident) -> str:
         n = e.name
         if n in self.variables:
-            return f"v[{self.variables[n]}]"
+            text = f"v[{self.variables[n]}]"
+            return self._boolean(text) if n in self.bools else text
         if n in self.constants:
             return self._const(self.constants[n])
         if n in self.formulas:
@@ -292,7 +311,8 @@ def states_where(model, expr) -> frozenset[int]:
     ``model.labels``.
     """
     comp = Compiler(model.source, {v.name: i for i, v in enumerate(model.variables)},
-                    model.constants, model.formulas, model.labels)
+                    model.constants, model.formulas, model.labels,
+                    bools=frozenset(v.name for v in model.variables if v.is_bool))
     f = comp.function(expr)
     bools = [v.is_bool for v in model.variables]
     out = []

@@ -190,9 +190,11 @@ class _Builder:
         return ModelError(message, self.src, line, col, ctx, label=label)
 
     def compiler(self, variables=None, formulas=True) -> Compiler:
+        # bool variables hold Python bools in every valuation (_check_value enforces it)
+        bools = frozenset(v.name for v in getattr(self, "vars", ()) if v.is_bool)
         return Compiler(self.src, variables or {}, self.constants,
                         self.formulas if formulas else {}, None,
-                        context=lambda l, c: source_context(self.src, l, c))
+                        context=lambda l, c: source_context(self.src, l, c), bools=bools)
 
     # -------------------------------------------------------------- declarations
 
