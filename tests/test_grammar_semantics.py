@@ -376,3 +376,21 @@ endmodule"""
     assert m.n_states == 18 and m.n_choices == 18
     s = m.state_index()["s=3,t=0"]
     assert dist(m, s, "a") == {"s=4,t=0": F(1, 2), "s=3,t=1": F(1, 2)}
+
+
+def test_boolean_checks_kept_where_the_value_may_not_be_a_bool():
+    """Bool variables, comparisons and connectives skip the per-state ``_b`` check (their
+    values are bools by construction); an int operand of ``&``, ``!`` or ``? :`` still
+    fails with the guard's line."""
+    m = build("""pomdp
+observables b, x endobservables
+module m b : bool init false; x : [0..2];
+  [a] !b & (x<2 | b) -> (b'=!b) & (x'=(b ? x : x+1)); [a] b -> (b'=false); endmodule""")
+    names = [m.state_name(s) for s in range(m.n_states)]
+    assert names == ["b=false,x=0", "b=true,x=1", "b=false,x=1", "b=true,x=2", "b=false,x=2"]
+    # b=false,x=2: the first guard is false, so the state is a deadlock (a self-loop)
+    assert [dist(m, s, "a") for s in range(2)] == [{"b=true,x=1": 1}, {"b=false,x=1": 1}]
+    for guard in ("x & true", "!x", "(x ? true : false)"):
+        e = fails(f"pomdp observables x endobservables module m x : [0..1]; "
+                  f"[a] {guard} -> true; endmodule")
+        assert e.line == 1 and ("bool" in e.message or "type" in (e.label or "")), (guard, e)
