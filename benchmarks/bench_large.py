@@ -278,7 +278,7 @@ def run_ours(name: str, T: float, engine: str, method: str = "paper") -> dict:
     if done:
         out.update(lower=done["lower"], upper=done["upper"], k=done["k"],
                    reason=done["reason"], solve_s=done["seconds"],
-                   u_allow=done["u_allow"])
+                   u_allow=done["u_allow"], solve_win_s=done.get("seconds_win"))
     elif steps:
         s = steps[-1]
         out.update(lower=max(r["lower"] for r in steps),
@@ -374,6 +374,9 @@ def table(rows: list[tuple[str, dict, dict | None]], T: float, repeat: int) -> s
             win = (f"{o['win_s']:.2f} ({o['supports']}, "
                    f"{'yes' if o['almost_sure'] else 'no'}"
                    f"{'' if o['win_complete'] else ', incomplete'})")
+            if o.get("solve_win_s") is not None and o.get("solve_win_s") < 0.5 * o["win_s"]:
+                # bounds may use the state-level Win instead (api._bounds_state_win)
+                win += f"; solve's own: {o['solve_win_s']:.2f}"
         else:
             win = f"> {T:g} (killed)" if o.get("killed") else "—"
         ours = f"[{num(o.get('lower'))}, {num(o.get('upper'))}]"
@@ -456,7 +459,9 @@ def section(body: str, T: float, repeat: int, storm: bool, remarks=(),
            ", epsilon=1/1000)` (a small ε, so the search uses the whole time): certified "
            "exact bounds, lower = a sawtooth sub-solution at b0, upper = the exact value of a "
            "finite-state controller on its product chain (both checked in integers; the "
-           "solve counts its own Win/Allow inside the limit). ")
+           "solve counts its own Win/Allow inside the limit; on 200–2000-state models whose "
+           "non-target states all win it is the state-level Win, whose time the Win/Allow "
+           "column adds as \"solve's own\"). ")
         + "*Storm*: "
         "half the time for `verify_with_belief_unfolding` (upper; exploration 60 % of it) "
         "and half for `verify_with_belief_discretization` (lower; resolutions 2, 3, 4, 6, 8, … "
