@@ -1047,7 +1047,8 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
                       roots: list = (), max_pairs: int = 60_000, delta: float = 0.15,
                       mix: float = 1e-3, rounds: int = 10, occupancy: bool = True,
                       lam: float = 0.05, points: bool | None = None,
-                      start: str = "auto", hard: float | None = None) -> AnchorCtl | None:
+                      start: str = "auto", hard: float | None = None, action: str = "qmdp",
+                      explore: str = "bfs", plays: int = 2000, seed: int = 0) -> AnchorCtl | None:
     """Return a proper belief-anchor controller on the non-target observation classes.
 
     Anchors: the point belief of every non-target state (alone, this is a
@@ -1103,6 +1104,15 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         pairs = sum(dims[z] for z in zs)
     if pairs > max_pairs:
         return None
+    def ranking(z, B):
+        """Actions of the beliefs B (rows, class z) best first: by the QMDP value b·Q, or
+        (``action="mls"``) by the Q row of the most likely state (ties: QMDP)."""
+        V = B @ Q[z]
+        if action == "mls":
+            V = Q[z][np.argmax(B, axis=1)] + 1e-9 * V / (1.0 + np.abs(V).max(axis=1,
+                                                                          keepdims=True))
+        return np.argsort(V, axis=1, kind="stable")
+
     queue = []
     for z, x in roots:
         if z in rows:
@@ -1111,13 +1121,43 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             pairs += dims[z]
     mats = {z: np.array(rows[z]) for z in zs}
     head = 0
+    if explore == "sim":  # anchors from simulated plays (exact beliefs, sampled observations)
+        rng = np.random.default_rng(seed)
+        starts = [(z, np.asarray(x, dtype=float)) for z, x in roots if z in rows]
+        play = 0
+        while starts and play < plays and pairs < max_pairs:
+            if deadline is not None and (play & 7) == 0 and time.monotonic() > deadline:
+                break
+            z, b = starts[play % len(starts)]
+            play += 1
+            for _step in range(500):
+                a = int(ranking(z, b[None, :])[0, 0])
+                _, blocks = m.blocks(z, a)
+                zl = list(blocks)
+                if not zl:
+                    break
+                ys = [blocks[z2][1] @ b for z2 in zl]
+                ps = np.array([float(y.sum()) for y in ys])
+                if ps.sum() < 1e-12:
+                    break
+                j = int(rng.choice(len(zl), p=ps / ps.sum()))
+                z, b = zl[j], ys[j] / ps[j]
+                A = mats[z]
+                if np.abs(A - b[None, :]).sum(axis=1).min() > delta:
+                    if pairs + dims[z] > max_pairs:
+                        break
+                    rows[z].append(b)
+                    mats[z] = np.vstack([A, b[None, :]])
+                    pairs += dims[z]
+        head = play
+        queue = []
     while head < len(queue) and pairs < max_pairs:
         if deadline is not None and (head & 31) == 0 and time.monotonic() > deadline:
             break
         z, i = queue[head]
         head += 1
         b = rows[z][i]
-        a = int(np.argmin(b @ Q[z]))
+        a = int(ranking(z, b[None, :])[0, 0])
         _, blocks = m.blocks(z, a)
         for z2, (_, mt, _) in blocks.items():
             y = mt @ b
@@ -1146,8 +1186,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     def qmdp_rank():
         out = np.zeros((K, na), dtype=np.int64)
         for z in zs:
-            out[first[z]:first[z] + len(rows[z])] = np.argsort(mats[z] @ Q[z], axis=1,
-                                                               kind="stable")
+            out[first[z]:first[z] + len(rows[z])] = ranking(z, mats[z])
         return out
 
     rank = qmdp_rank()
