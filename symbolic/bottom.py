@@ -1034,12 +1034,19 @@ def _lin_solve(A, rhs: np.ndarray, x0, deadline, maxiter: int = 5000) -> np.ndar
     return sol if np.isfinite(sol).all() else None
 
 
-def _nearest(Y: np.ndarray, A: np.ndarray, An: np.ndarray, chunk: int = 2048) -> np.ndarray:
-    """Index of the row of A nearest (L2) to each row of Y (An = squared row norms of A)."""
+def _nearest(Y: np.ndarray, A: np.ndarray, An: np.ndarray, am: np.ndarray | None = None,
+             chunk: int = 2048) -> np.ndarray:
+    """Index of the row of A nearest (L2) to each row of Y (An = squared row norms of A);
+    with ``am`` (the most likely state of every row of A) the nearest among the rows with
+    the same most likely state as the row of Y, where there is one."""
     out = np.zeros(len(Y), dtype=np.int64)
     for k in range(0, len(Y), chunk):
         S = Y[k:k + chunk] @ A.T
-        out[k:k + chunk] = np.argmin(An[None, :] - 2.0 * S, axis=1)
+        D = An[None, :] - 2.0 * S
+        if am is not None:
+            same = am[None, :] == np.argmax(Y[k:k + chunk], axis=1)[:, None]
+            D = D + 4.0 * ~same  # squared L2 distances are below 2: a different ML loses
+        out[k:k + chunk] = np.argmin(D, axis=1)
     return out
 
 
@@ -1048,7 +1055,8 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
                       mix: float = 1e-3, rounds: int = 10, occupancy: bool = True,
                       lam: float = 0.05, points: bool | None = None,
                       start: str = "auto", hard: float | None = None, action: str = "qmdp",
-                      explore: str = "bfs", plays: int = 2000, seed: int = 0) -> AnchorCtl | None:
+                      explore: str = "bfs", plays: int = 2000, seed: int = 0,
+                      same_ml: bool = False) -> AnchorCtl | None:
     """Return a proper belief-anchor controller on the non-target observation classes.
 
     Anchors: the point belief of every non-target state (alone, this is a
@@ -1124,12 +1132,13 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     if explore == "sim":  # anchors from simulated plays (exact beliefs, sampled observations)
         rng = np.random.default_rng(seed)
         starts = [(z, np.asarray(x, dtype=float)) for z, x in roots if z in rows]
-        play = 0
-        while starts and play < plays and pairs < max_pairs:
+        play = idle = 0
+        while starts and play < plays and pairs < max_pairs and idle < 50:
             if deadline is not None and (play & 7) == 0 and time.monotonic() > deadline:
                 break
             z, b = starts[play % len(starts)]
             play += 1
+            idle += 1  # plays in a row that added no anchor
             for _step in range(500):
                 a = int(ranking(z, b[None, :])[0, 0])
                 _, blocks = m.blocks(z, a)
@@ -1149,6 +1158,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
                     rows[z].append(b)
                     mats[z] = np.vstack([A, b[None, :]])
                     pairs += dims[z]
+                    idle = 0
         head = play
         queue = []
     while head < len(queue) and pairs < max_pairs:
@@ -1182,6 +1192,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     bel = [r for z in zs for r in rows[z]]
     norms = {z: (mats[z] ** 2).sum(axis=1) for z in zs}
     bmix = {z: (1 - mix) * mats[z] + mix / dims[z] for z in zs}
+    am = {z: np.argmax(mats[z], axis=1) for z in zs}
 
     def qmdp_rank():
         out = np.zeros((K, na), dtype=np.int64)
@@ -1205,7 +1216,10 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             for z2, (_, mt, _) in m.blocks(z, a)[1].items():
                 Y = (mt @ B.T).T
                 Y /= Y.sum(axis=1, keepdims=True)
-                nxt[G, z2] = first[z2] + _nearest(Y, mats[z2], norms[z2])
+                if action == "mls" and same_ml:  # nearest among the same most likely state
+                    nxt[G, z2] = first[z2] + _nearest(Y, mats[z2], norms[z2], am[z2])
+                else:
+                    nxt[G, z2] = first[z2] + _nearest(Y, mats[z2], norms[z2])
 
     set_next(np.arange(K))
     qmdp_nxt = nxt.copy()

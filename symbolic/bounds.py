@@ -69,6 +69,9 @@ from .evidence import FSC, SubSolution
 
 SCALE_BITS = 30  # dyadic grid of rounded values and beliefs
 ANCHOR = True  # build the belief-anchor bottom controller (stage 1); False: A/B runs
+# its options: most-likely-state actions, anchors from simulated plays (noisy Hallway2 at
+# 20 s: QMDP actions on breadth-first anchors 282, these 37; QMDP actions loop there)
+ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3}
 _BIG = 1e300
 
 
@@ -1550,7 +1553,7 @@ def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stat
     budget = 60_000
     try:
         ctl = anchor_controller(m, fv, adead, fixed, [(b.z, b.x) for _, b in roots],
-                                max_pairs=budget, hard=hard)
+                                max_pairs=budget, hard=hard, **ANCHOR_OPTS)
     except RuntimeError:
         ctl = None
     before = sum(up.best(b)[0] for _, b in roots)
