@@ -42,7 +42,7 @@ import numpy as np
 _LIM = 1 << 62
 _DEBUG = False
 _DENSE = 40_000_000  # entries of a dense int64 lookup table (320 MB at most)
-FRACS = (1.0, 0.5, 0.2)  # anchor improvement: the share of changes tried after a worse round
+FRACS = (1.0, 0.5, 0.2, 0.05)  # anchor improvement: the shares of changes tried in a round
 
 
 class Kit:
@@ -1357,12 +1357,15 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         return t_act, t_nxt, ch2, x2, bad2, int(on.sum())
     soft, deadline = deadline, (hard if hard is not None else deadline)
     last_gain = 1.0
+    f0 = 0  # the first share of FRACS tried in a round
+    last_dur = 0.0  # seconds of the last accepted round
     for _ in range(rounds):
         now = time.monotonic()
         if deadline is not None and now > deadline:
             break
-        if soft is not None and now > soft and last_gain < 0.05:
-            break  # past the soft deadline: go on only while rounds gain ≥ 5 %
+        if soft is not None and now + 0.5 * last_dur > soft and last_gain < 0.05:
+            break  # (about) past the soft deadline: go on only while rounds gain ≥ 5 %
+        t_round = now
         # the backup of every anchor over all anchors and fixed nodes, at the distribution
         # of the states the controller visits the node with from the roots (occupancy),
         # mixed with the anchor's own b_mix (b_mix alone at nodes not visited)
@@ -1425,7 +1428,8 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             break
         gain = (best_q0 - best_q) * (mass + 1e-12)
         accepted = False
-        for frac in FRACS:  # all the changes; when worse, those that gain most
+        for fi in range(f0, len(FRACS)):  # all the changes; when worse, those that gain most
+            frac = FRACS[fi]
             if deadline is not None and time.monotonic() > deadline:
                 break
             ids = np.nonzero(changed)[0]
@@ -1443,11 +1447,15 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
                 break
         if not accepted:
             break
+        # the next round starts from the share accepted now (one step larger when it was
+        # the first one tried): the shares that failed would mostly fail again
+        f0 = max(0, fi - 1) if fi == f0 else fi
         act, nxt, ch, x, bad = t_act, t_nxt, ch2, x2, bad2
         stats["rounds"] += 1
         done = v2 > cur * (1 - 1e-4)
         last_gain = (cur - v2) / max(cur, 1e-300)
         cur = v2
+        last_dur = time.monotonic() - t_round
         if done:
             break
     stats["root"] = cur

@@ -1690,8 +1690,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     if kind_of("class", min(0.2 * left(), max(0.05 * left(), 5.0))) and ANCHOR:
         now = time.monotonic()
         _anchor_bottom(m, bottom, fv, search.roots, stats,
-                       None if deadline is None else now + 0.25 * left(),
-                       None if deadline is None else now + 0.45 * left())
+                       None if deadline is None else now + 0.2 * left(),
+                       None if deadline is None else now + 0.4 * left())
         anchored = any(b["kind"] == "anchor" for b in stats["bottom"])
     kind_of("support", min(0.05 * left(), 3.0) if anchored
             else min(0.2 * left(), 10.0 + 0.05 * left()))
