@@ -100,11 +100,14 @@ def _anchor_fsc(problem, win, with_fixed: bool, **kw):
 @settings(max_examples=40, deadline=None,
           suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
 @given(small_pomdps(), hst.booleans(), hst.sampled_from(["auto", "qmdp", "fixed"]),
+       hst.booleans(), hst.sampled_from(["qmdp", "mls"]), hst.sampled_from(["bfs", "sim"]),
        hst.booleans())
-def test_random_anchor_controllers_are_sound(problem, with_fixed, start, points):
+def test_random_anchor_controllers_are_sound(problem, with_fixed, start, points, action,
+                                             explore, same_ml):
     win = _win(problem)
     assume(win.almost_sure)
-    got = _anchor_fsc(problem, win, with_fixed, start=start, points=points, delta=0.2)
+    got = _anchor_fsc(problem, win, with_fixed, start=start, points=points, delta=0.2,
+                      action=action, explore=explore, same_ml=same_ml, plays=20)
     assume(got is not None)
     ctl, fsc, _ = got
     # every pair of the float controller has a finite value (properness repaired)
@@ -162,3 +165,66 @@ def test_improper_qmdp_anchors_are_repaired():
     assert fsc is not None and check_fsc(problem, fsc) == fsc.upper(problem)
     paper = api.solve(problem, epsilon=0, max_k=6)
     assert paper.lower <= fsc.upper(problem)
+
+
+def _root_node(ctl, z, x):
+    ks = [k for k in range(ctl.nnode) if int(ctl.z[k]) == z and np.allclose(ctl.bel[k], x)]
+    assert ks
+    return ks[-1]
+
+
+def test_mls_anchors_act_for_the_most_likely_state():
+    """An unsure belief (55 % tiger left, having heard left): QMDP listens (opening the
+    right door costs 45 % of a wrong door), the most-likely-state ranking opens the right
+    door (the best action of the state 'tiger left')."""
+    problem = noisy_tiger()
+    win = _win(problem)
+    m, fv, up, bot, search, fixed = _setup(problem, win)
+    z = problem.obs[1]
+    x = np.zeros(len(m.cls[z]))
+    x[int(m.pos[1])], x[int(m.pos[3])] = 0.55, 0.45
+    acts = {}
+    for action in ("qmdp", "mls"):
+        ctl = BT.anchor_controller(m, fv, None, fixed, [(z, x)], rounds=0, start="qmdp",
+                                   action=action)
+        assert ctl is not None and ctl.stats["repaired"] == 0
+        acts[action] = problem.actions[int(ctl.act[_root_node(ctl, z, x)])]
+    assert acts == {"qmdp": "listen", "mls": "openR"}
+
+
+def test_simulated_anchors_are_new_beliefs():
+    """explore="sim": the anchors added by the plays are beliefs of their class at L1
+    distance more than delta from every anchor before them, and the plays add some."""
+    problem = noisy_tiger("3/5", 1000)
+    win = _win(problem)
+    m, fv, up, bot, search, fixed = _setup(problem, win)
+    roots = [(b.z, b.x) for _, b in search.roots]
+    delta = 0.1
+    ctl = BT.anchor_controller(m, fv, None, fixed, roots, points=False, explore="sim",
+                               action="mls", delta=delta, rounds=0, plays=50)
+    assert ctl is not None
+    nclass = len({int(z) for z in ctl.z})
+    assert ctl.nnode > nclass + len(roots)
+    for z in set(int(z) for z in ctl.z):
+        ks = [k for k in range(ctl.nnode) if int(ctl.z[k]) == z]
+        fixed_rows = 1 + sum(1 for zr, _ in roots if zr == z)  # the uniform one, the roots
+        for j in ks[fixed_rows:]:
+            b = ctl.bel[j]
+            assert abs(b.sum() - 1) < 1e-9 and (b >= 0).all()
+            assert min(np.abs(ctl.bel[i] - b).sum() for i in ks if i < j) > delta
+
+
+def test_nearest_with_the_same_most_likely_state():
+    A = np.array([[0.6, 0.4, 0.0], [0.4, 0.6, 0.0], [0.3, 0.0, 0.7]])
+    An = (A ** 2).sum(axis=1)
+    am = np.argmax(A, axis=1)
+    Y = np.array([[0.45, 0.55, 0.0], [0.55, 0.45, 0.0], [0.2, 0.1, 0.7]])
+    assert BT._nearest(Y, A, An).tolist() == [1, 0, 2]
+    assert BT._nearest(Y, A, An, am).tolist() == [1, 0, 2]
+    y = np.array([[0.52, 0.0, 0.48]])  # nearest to row 2, most likely state 0 like row 0
+    assert BT._nearest(y, A, An).tolist() == [2]
+    assert BT._nearest(y, A, An, am).tolist() == [0]
+    y = np.array([[0.0, 0.2, 0.8]])  # most likely state 2: row 2
+    assert BT._nearest(y, A, An, am).tolist() == [2]
+    y = np.array([[0.0, 0.9, 0.1]])  # most likely state 1: row 1 even though row 0 is close
+    assert BT._nearest(y, A, An, am).tolist() == [1]
