@@ -13,7 +13,8 @@ The pieces, all on numpy/scipy arrays built once per model (:class:`Kit`):
   :func:`certify_fsc`.
 * :func:`anchor_controller` — a belief-anchor bottom controller on whole observation
   classes (point anchors alone: a most-likely-state controller; plus beliefs met from the
-  roots): QMDP action, next = the anchor nearest to the updated anchor belief; evaluated
+  roots, breadth first or in simulated plays): QMDP action (or the most likely state's
+  best action), next = the anchor nearest to the updated anchor belief; evaluated
   on its (node, state) pair chain in floats, improper nodes repaired (next QMDP action,
   then the class controller's nodes), then occupancy-weighted policy-improvement rounds.
   Floats only, like the others: the search keeps what helps, :func:`certify_fsc` checks.
@@ -1063,7 +1064,13 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     *most-likely-state* controller) plus the beliefs met by following the controller from
     the ``roots`` [(z, belief over class z)] — a belief farther than ``delta`` (L1) from
     every anchor of its class becomes an anchor, within ``max_pairs`` Σ|class| and the
-    deadline. Anchor b plays the QMDP action argmin_a b·(c_a + P_a·corner) and moves,
+    deadline (``explore="sim"``: the beliefs met in ``plays`` simulated plays from the
+    roots instead — exact belief updates, observations sampled, the controller's own
+    actions — so the budget goes to likely beliefs at every depth rather than to all
+    beliefs of the first few steps). Anchor b plays the QMDP action argmin_a b·(c_a +
+    P_a·corner) (``action="mls"``: the best corner action of its most likely state; on the
+    noisy Hallway2 QMDP actions loop, the most likely state's do not; ``same_ml``: next
+    anchors with the same most likely state preferred) and moves,
     on z', to the anchor nearest (L2) to the update of b_mix = (1 − mix)·b + mix·uniform
     (so every observation the class can produce has a successor, and point anchors follow
     the most likely successor state). The controller is evaluated on its pair chain
@@ -1071,7 +1078,9 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     their next QMDP action, then (when ``fixed`` {z: (node id, alpha over class z)} gives a
     proper controller's nodes, e.g. the class controller) send every observation to the
     fixed node. Then policy-improvement rounds at the anchors (the backup at b_mix over
-    all anchors and fixed nodes), kept while the value at the roots does not get worse.
+    all anchors and fixed nodes), kept while the value at the roots does not get worse
+    (a round tries all changes, then the shares ``FRACS`` that gain most, starting from
+    the share the last round kept).
     Floats only: :func:`certify_fsc` re-checks whatever the search keeps.
     """
     t0 = time.monotonic()

@@ -13,9 +13,10 @@ Three stages, the first two in floats (numpy), the last one exact:
    ranked by the corner values or by the uniform σ_allow's values, cycling through
    Allow(U) where no single action keeps the pair chain proper; then greedy improvement
    rounds). When the class controller exists, the *belief-anchor controller*
-   (``bottom.anchor_controller``: nodes = anchor beliefs per class, QMDP actions,
-   nearest-anchor transitions, improvement rounds; falls back to the class nodes) is
-   added when it is better at the roots. Each stage has its own share of the time limit.
+   (``bottom.anchor_controller``: nodes = anchor beliefs per class met in simulated plays
+   from the roots, most-likely-state actions, nearest-anchor transitions, improvement
+   rounds; falls back to the class nodes; options ``ANCHOR_OPTS``) is added when it is
+   better at the roots. Each stage has its own share of the time limit.
 2. **Point-based search** (HSVI / Goal-HSVI, reversed for costs). The lower bound is the
    sawtooth L_saw over belief points with the corners (exactly
    :meth:`evidence.SubSolution.value`); the upper bound is min_n b·α_n over the nodes of a
@@ -71,7 +72,7 @@ SCALE_BITS = 30  # dyadic grid of rounded values and beliefs
 ANCHOR = True  # build the belief-anchor bottom controller (stage 1); False: A/B runs
 # its options: most-likely-state actions, anchors from simulated plays (noisy Hallway2 at
 # 20 s: QMDP actions on breadth-first anchors 282, these 37; QMDP actions loop there)
-ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3}
+ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40}
 _BIG = 1e300
 
 
