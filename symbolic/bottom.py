@@ -1439,8 +1439,11 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         accepted = False
         for fi in range(f0, len(FRACS)):  # all the changes; when worse, those that gain most
             frac = FRACS[fi]
-            if deadline is not None and time.monotonic() > deadline:
+            now = time.monotonic()
+            if deadline is not None and now > deadline:
                 break
+            if soft is not None and now > soft and stats["rounds"] and last_gain < 0.05:
+                break  # past the soft deadline with a round kept: no more trials
             ids = np.nonzero(changed)[0]
             if frac < 1.0:
                 ids = ids[np.argsort(-gain[ids], kind="stable")[:max(1, int(frac * len(ids)))]]
