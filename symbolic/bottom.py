@@ -13,7 +13,8 @@ The pieces, all on numpy/scipy arrays built once per model (:class:`Kit`):
   :func:`certify_fsc`.
 * :func:`anchor_controller` — a belief-anchor bottom controller on whole observation
   classes (point anchors alone: a most-likely-state controller; plus beliefs met from the
-  roots): QMDP action, next = the anchor nearest to the updated anchor belief; evaluated
+  roots, breadth first or in simulated plays): QMDP action (or the most likely state's
+  best action), next = the anchor nearest to the updated anchor belief; evaluated
   on its (node, state) pair chain in floats, improper nodes repaired (next QMDP action,
   then the class controller's nodes), then occupancy-weighted policy-improvement rounds.
   Floats only, like the others: the search keeps what helps, :func:`certify_fsc` checks.
@@ -42,7 +43,7 @@ import numpy as np
 _LIM = 1 << 62
 _DEBUG = False
 _DENSE = 40_000_000  # entries of a dense int64 lookup table (320 MB at most)
-FRACS = (1.0, 0.5, 0.2)  # anchor improvement: the share of changes tried after a worse round
+FRACS = (1.0, 0.5, 0.2, 0.05)  # anchor improvement: the shares of changes tried in a round
 
 
 class Kit:
@@ -1034,12 +1035,19 @@ def _lin_solve(A, rhs: np.ndarray, x0, deadline, maxiter: int = 5000) -> np.ndar
     return sol if np.isfinite(sol).all() else None
 
 
-def _nearest(Y: np.ndarray, A: np.ndarray, An: np.ndarray, chunk: int = 2048) -> np.ndarray:
-    """Index of the row of A nearest (L2) to each row of Y (An = squared row norms of A)."""
+def _nearest(Y: np.ndarray, A: np.ndarray, An: np.ndarray, am: np.ndarray | None = None,
+             chunk: int = 2048) -> np.ndarray:
+    """Index of the row of A nearest (L2) to each row of Y (An = squared row norms of A);
+    with ``am`` (the most likely state of every row of A) the nearest among the rows with
+    the same most likely state as the row of Y, where there is one."""
     out = np.zeros(len(Y), dtype=np.int64)
     for k in range(0, len(Y), chunk):
         S = Y[k:k + chunk] @ A.T
-        out[k:k + chunk] = np.argmin(An[None, :] - 2.0 * S, axis=1)
+        D = An[None, :] - 2.0 * S
+        if am is not None:
+            same = am[None, :] == np.argmax(Y[k:k + chunk], axis=1)[:, None]
+            D = D + 4.0 * ~same  # squared L2 distances are below 2: a different ML loses
+        out[k:k + chunk] = np.argmin(D, axis=1)
     return out
 
 
@@ -1047,14 +1055,22 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
                       roots: list = (), max_pairs: int = 60_000, delta: float = 0.15,
                       mix: float = 1e-3, rounds: int = 10, occupancy: bool = True,
                       lam: float = 0.05, points: bool | None = None,
-                      start: str = "auto", hard: float | None = None) -> AnchorCtl | None:
+                      start: str = "auto", hard: float | None = None, action: str = "qmdp",
+                      explore: str = "bfs", plays: int = 2000, seed: int = 0,
+                      same_ml: bool = False) -> AnchorCtl | None:
     """Return a proper belief-anchor controller on the non-target observation classes.
 
     Anchors: the point belief of every non-target state (alone, this is a
     *most-likely-state* controller) plus the beliefs met by following the controller from
     the ``roots`` [(z, belief over class z)] — a belief farther than ``delta`` (L1) from
     every anchor of its class becomes an anchor, within ``max_pairs`` Σ|class| and the
-    deadline. Anchor b plays the QMDP action argmin_a b·(c_a + P_a·corner) and moves,
+    deadline (``explore="sim"``: the beliefs met in ``plays`` simulated plays from the
+    roots instead — exact belief updates, observations sampled, the controller's own
+    actions — so the budget goes to likely beliefs at every depth rather than to all
+    beliefs of the first few steps). Anchor b plays the QMDP action argmin_a b·(c_a +
+    P_a·corner) (``action="mls"``: the best corner action of its most likely state; on the
+    noisy Hallway2 QMDP actions loop, the most likely state's do not; ``same_ml``: next
+    anchors with the same most likely state preferred) and moves,
     on z', to the anchor nearest (L2) to the update of b_mix = (1 − mix)·b + mix·uniform
     (so every observation the class can produce has a successor, and point anchors follow
     the most likely successor state). The controller is evaluated on its pair chain
@@ -1062,7 +1078,9 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     their next QMDP action, then (when ``fixed`` {z: (node id, alpha over class z)} gives a
     proper controller's nodes, e.g. the class controller) send every observation to the
     fixed node. Then policy-improvement rounds at the anchors (the backup at b_mix over
-    all anchors and fixed nodes), kept while the value at the roots does not get worse.
+    all anchors and fixed nodes), kept while the value at the roots does not get worse
+    (a round tries all changes, then the shares ``FRACS`` that gain most, starting from
+    the share the last round kept).
     Floats only: :func:`certify_fsc` re-checks whatever the search keeps.
     """
     t0 = time.monotonic()
@@ -1103,6 +1121,15 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         pairs = sum(dims[z] for z in zs)
     if pairs > max_pairs:
         return None
+    def ranking(z, B):
+        """Actions of the beliefs B (rows, class z) best first: by the QMDP value b·Q, or
+        (``action="mls"``) by the Q row of the most likely state (ties: QMDP)."""
+        V = B @ Q[z]
+        if action == "mls":
+            V = Q[z][np.argmax(B, axis=1)] + 1e-9 * V / (1.0 + np.abs(V).max(axis=1,
+                                                                          keepdims=True))
+        return np.argsort(V, axis=1, kind="stable")
+
     queue = []
     for z, x in roots:
         if z in rows:
@@ -1111,13 +1138,45 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             pairs += dims[z]
     mats = {z: np.array(rows[z]) for z in zs}
     head = 0
+    if explore == "sim":  # anchors from simulated plays (exact beliefs, sampled observations)
+        rng = np.random.default_rng(seed)
+        starts = [(z, np.asarray(x, dtype=float)) for z, x in roots if z in rows]
+        play = idle = 0
+        while starts and play < plays and pairs < max_pairs and idle < 50:
+            if deadline is not None and (play & 7) == 0 and time.monotonic() > deadline:
+                break
+            z, b = starts[play % len(starts)]
+            play += 1
+            idle += 1  # plays in a row that added no anchor
+            for _step in range(500):
+                a = int(ranking(z, b[None, :])[0, 0])
+                _, blocks = m.blocks(z, a)
+                zl = list(blocks)
+                if not zl:
+                    break
+                ys = [blocks[z2][1] @ b for z2 in zl]
+                ps = np.array([float(y.sum()) for y in ys])
+                if ps.sum() < 1e-12:
+                    break
+                j = int(rng.choice(len(zl), p=ps / ps.sum()))
+                z, b = zl[j], ys[j] / ps[j]
+                A = mats[z]
+                if np.abs(A - b[None, :]).sum(axis=1).min() > delta:
+                    if pairs + dims[z] > max_pairs:
+                        break
+                    rows[z].append(b)
+                    mats[z] = np.vstack([A, b[None, :]])
+                    pairs += dims[z]
+                    idle = 0
+        head = play
+        queue = []
     while head < len(queue) and pairs < max_pairs:
         if deadline is not None and (head & 31) == 0 and time.monotonic() > deadline:
             break
         z, i = queue[head]
         head += 1
         b = rows[z][i]
-        a = int(np.argmin(b @ Q[z]))
+        a = int(ranking(z, b[None, :])[0, 0])
         _, blocks = m.blocks(z, a)
         for z2, (_, mt, _) in blocks.items():
             y = mt @ b
@@ -1142,12 +1201,12 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     bel = [r for z in zs for r in rows[z]]
     norms = {z: (mats[z] ** 2).sum(axis=1) for z in zs}
     bmix = {z: (1 - mix) * mats[z] + mix / dims[z] for z in zs}
+    am = {z: np.argmax(mats[z], axis=1) for z in zs}
 
     def qmdp_rank():
         out = np.zeros((K, na), dtype=np.int64)
         for z in zs:
-            out[first[z]:first[z] + len(rows[z])] = np.argsort(mats[z] @ Q[z], axis=1,
-                                                               kind="stable")
+            out[first[z]:first[z] + len(rows[z])] = ranking(z, mats[z])
         return out
 
     rank = qmdp_rank()
@@ -1166,7 +1225,10 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             for z2, (_, mt, _) in m.blocks(z, a)[1].items():
                 Y = (mt @ B.T).T
                 Y /= Y.sum(axis=1, keepdims=True)
-                nxt[G, z2] = first[z2] + _nearest(Y, mats[z2], norms[z2])
+                if action == "mls" and same_ml:  # nearest among the same most likely state
+                    nxt[G, z2] = first[z2] + _nearest(Y, mats[z2], norms[z2], am[z2])
+                else:
+                    nxt[G, z2] = first[z2] + _nearest(Y, mats[z2], norms[z2])
 
     set_next(np.arange(K))
     qmdp_nxt = nxt.copy()
@@ -1304,12 +1366,15 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         return t_act, t_nxt, ch2, x2, bad2, int(on.sum())
     soft, deadline = deadline, (hard if hard is not None else deadline)
     last_gain = 1.0
+    f0 = 0  # the first share of FRACS tried in a round
+    last_dur = 0.0  # seconds of the last accepted round
     for _ in range(rounds):
         now = time.monotonic()
         if deadline is not None and now > deadline:
             break
-        if soft is not None and now > soft and last_gain < 0.05:
-            break  # past the soft deadline: go on only while rounds gain ≥ 5 %
+        if soft is not None and now + 0.5 * last_dur > soft and last_gain < 0.05:
+            break  # (about) past the soft deadline: go on only while rounds gain ≥ 5 %
+        t_round = now
         # the backup of every anchor over all anchors and fixed nodes, at the distribution
         # of the states the controller visits the node with from the roots (occupancy),
         # mixed with the anchor's own b_mix (b_mix alone at nodes not visited)
@@ -1372,9 +1437,13 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             break
         gain = (best_q0 - best_q) * (mass + 1e-12)
         accepted = False
-        for frac in FRACS:  # all the changes; when worse, those that gain most
-            if deadline is not None and time.monotonic() > deadline:
+        for fi in range(f0, len(FRACS)):  # all the changes; when worse, those that gain most
+            frac = FRACS[fi]
+            now = time.monotonic()
+            if deadline is not None and now > deadline:
                 break
+            if soft is not None and now > soft and stats["rounds"] and last_gain < 0.05:
+                break  # past the soft deadline with a round kept: no more trials
             ids = np.nonzero(changed)[0]
             if frac < 1.0:
                 ids = ids[np.argsort(-gain[ids], kind="stable")[:max(1, int(frac * len(ids)))]]
@@ -1390,11 +1459,15 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
                 break
         if not accepted:
             break
+        # the next round starts from the share accepted now (one step larger when it was
+        # the first one tried): the shares that failed would mostly fail again
+        f0 = max(0, fi - 1) if fi == f0 else fi
         act, nxt, ch, x, bad = t_act, t_nxt, ch2, x2, bad2
         stats["rounds"] += 1
         done = v2 > cur * (1 - 1e-4)
         last_gain = (cur - v2) / max(cur, 1e-300)
         cur = v2
+        last_dur = time.monotonic() - t_round
         if done:
             break
     stats["root"] = cur

@@ -13,9 +13,10 @@ Three stages, the first two in floats (numpy), the last one exact:
    ranked by the corner values or by the uniform σ_allow's values, cycling through
    Allow(U) where no single action keeps the pair chain proper; then greedy improvement
    rounds). When the class controller exists, the *belief-anchor controller*
-   (``bottom.anchor_controller``: nodes = anchor beliefs per class, QMDP actions,
-   nearest-anchor transitions, improvement rounds; falls back to the class nodes) is
-   added when it is better at the roots. Each stage has its own share of the time limit.
+   (``bottom.anchor_controller``: nodes = anchor beliefs per class met in simulated plays
+   from the roots, most-likely-state actions, nearest-anchor transitions, improvement
+   rounds; falls back to the class nodes; options ``ANCHOR_OPTS``) is added when it is
+   better at the roots. Each stage has its own share of the time limit.
 2. **Point-based search** (HSVI / Goal-HSVI, reversed for costs). The lower bound is the
    sawtooth L_saw over belief points with the corners (exactly
    :meth:`evidence.SubSolution.value`); the upper bound is min_n b·α_n over the nodes of a
@@ -69,6 +70,9 @@ from .evidence import FSC, SubSolution
 
 SCALE_BITS = 30  # dyadic grid of rounded values and beliefs
 ANCHOR = True  # build the belief-anchor bottom controller (stage 1); False: A/B runs
+# its options: most-likely-state actions, anchors from simulated plays (noisy Hallway2 at
+# 20 s: QMDP actions on breadth-first anchors 282, these 37; QMDP actions loop there)
+ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40}
 _BIG = 1e300
 
 
@@ -1550,7 +1554,7 @@ def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stat
     budget = 60_000
     try:
         ctl = anchor_controller(m, fv, adead, fixed, [(b.z, b.x) for _, b in roots],
-                                max_pairs=budget, hard=hard)
+                                max_pairs=budget, hard=hard, **ANCHOR_OPTS)
     except RuntimeError:
         ctl = None
     before = sum(up.best(b)[0] for _, b in roots)
@@ -1687,8 +1691,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     if kind_of("class", min(0.2 * left(), max(0.05 * left(), 5.0))) and ANCHOR:
         now = time.monotonic()
         _anchor_bottom(m, bottom, fv, search.roots, stats,
-                       None if deadline is None else now + 0.25 * left(),
-                       None if deadline is None else now + 0.45 * left())
+                       None if deadline is None else now + 0.2 * left(),
+                       None if deadline is None else now + 0.4 * left())
         anchored = any(b["kind"] == "anchor" for b in stats["bottom"])
     kind_of("support", min(0.05 * left(), 3.0) if anchored
             else min(0.2 * left(), 10.0 + 0.05 * left()))
