@@ -327,89 +327,180 @@ class _Rows:
         return self.a[: self.n]
 
 
+class _PointRows:
+    """The rows of one observation class's points: row r is point r (raised in place).
+
+    ``log`` lists the rows in the order they were added or raised: a belief that has seen
+    the first k entries only needs the rows of ``log[k:]``. ``mask`` holds each row's
+    support as bits (64 states a word): a row lifts b only when its support is contained
+    in supp b (else some b(s) = 0 and λ = 0), so a query evaluates those rows only.
+    """
+
+    __slots__ = ("d", "w", "n", "cap", "inv", "pad", "mask", "delta", "log", "nlog")
+
+    def __init__(self, d: int):
+        self.d = d
+        self.w = (d + 63) // 64
+        self.n = 0
+        self.cap = 0
+        self.inv = np.zeros((0, d))
+        self.pad = np.zeros((0, d))
+        self.mask = np.zeros((0, self.w), dtype=np.uint64)
+        self.delta = np.zeros(0)
+        self.log = np.zeros(16, dtype=np.int64)
+        self.nlog = 0
+
+    def _grow(self) -> None:
+        cap = max(16, 2 * self.cap)
+        for name in ("inv", "pad", "mask", "delta"):
+            old = getattr(self, name)
+            new = np.zeros((cap,) + old.shape[1:], dtype=old.dtype)
+            new[: self.n] = old[: self.n]
+            setattr(self, name, new)
+        self.cap = cap
+
+    def _logged(self, r: int) -> None:
+        if self.nlog == len(self.log):
+            self.log = np.concatenate([self.log, np.zeros(len(self.log), dtype=np.int64)])
+        self.log[self.nlog] = r
+        self.nlog += 1
+
+    def add(self, x: np.ndarray, idx: np.ndarray, delta: float) -> int:
+        if self.n == self.cap:
+            self._grow()
+        r = self.n
+        self.n += 1
+        pos = x > 0
+        self.inv[r] = np.where(pos, 1.0 / np.where(pos, x, 1.0), 0.0)
+        self.pad[r] = np.where(pos, 0.0, np.inf)
+        self.mask[r] = support_bits(idx, self.w)
+        self.delta[r] = delta
+        self._logged(r)
+        return r
+
+    def raise_(self, r: int, delta: float) -> None:
+        self.delta[r] = delta
+        self._logged(r)
+
+    def since(self, k: int):
+        """The rows a belief that has seen ``k`` log entries must evaluate (a slice of all
+        rows when that is no more work)."""
+        if k == 0 or self.nlog - k >= self.n:
+            return slice(0, self.n)
+        return self.log[k:self.nlog]
+
+    def within(self, rows, nm: np.ndarray) -> np.ndarray:
+        """Those of ``rows`` whose support lies inside the support with complement bits nm."""
+        mk = self.mask[rows]
+        if self.w == 1:
+            ok = (mk[:, 0] & nm[0]) == 0
+        else:
+            ok = ~((mk & nm[None, :]) != 0).any(axis=1)
+        if isinstance(rows, slice):
+            return np.flatnonzero(ok)
+        return rows[ok]
+
+
+def support_bits(idx: np.ndarray, w: int) -> np.ndarray:
+    """The positions ``idx`` as bits of w 64-bit words."""
+    out = np.zeros(w, dtype=np.uint64)
+    np.bitwise_or.at(out, idx >> 6, np.left_shift(np.uint64(1), (idx & 63).astype(np.uint64)))
+    return out
+
+
 class _Lower:
     """Sawtooth lower bound: corners plus points per observation class (floats).
 
-    Rows (per class) are append-only: a point's value raised later gets a new row with the
-    larger lift (the stale row only gives a smaller term of the max). So L only grows, and
-    each belief caches (rows seen, best lift, corner value): a query evaluates the rows
-    added since its last query only (the ``lo`` slot of :class:`_Belief`).
+    A point's value raised later overwrites its row (:class:`_PointRows`, which logs the
+    change). So L only grows, and each belief caches (log entries seen, best lift, corner
+    value, ~support bits): a query evaluates only the rows logged since its last query,
+    and of those only the rows whose support lies inside the belief's (the others give
+    λ = 0). The values are exactly those of the full max over all points.
     """
 
     def __init__(self, m: _Model, corner: np.ndarray):
         self.m = m
         self.corner = corner
         self.cz = {z: corner[st] for z, st in m.cls.items()}
-        self.inv = {z: _Rows(len(st)) for z, st in m.cls.items()}
-        self.pad = {z: _Rows(len(st)) for z, st in m.cls.items()}
-        self.delta = {z: _Rows(1) for z in m.cls}  # per row (column 0)
+        self.pts = {z: _PointRows(len(st)) for z, st in m.cls.items()}
         self.beliefs: dict[int, list] = {z: [] for z in m.cls}  # (u, x) of every point
         self.value: dict[int, list] = {z: [] for z in m.cls}
+        # per point, the rows that gave the successors' lifts when its value was computed:
+        # {(action, class): row}, the exact check's first choice of witness (lowercert.py)
+        self.hint: dict[int, list] = {z: [] for z in m.cls}
         self.index: dict = {}
         self.count = 0
+
+    rows = 0  # rows added or raised so far (any class): the version of L
 
     def base(self, b: _Belief) -> float:
         return float(self.cz[b.z] @ b.x)
 
-    def __call__(self, b: _Belief) -> float:
-        z = b.z
+    def _cache(self, b: _Belief) -> list:
         got = b.lo
         if got is None or got[3] is not self:
-            got = b.lo = [0, 0.0, float(self.cz[z] @ b.x), self]
-        n = self.inv[z].n
+            pr = self.pts[b.z]
+            nm = ~support_bits(b.idx, pr.w)
+            got = b.lo = [0, 0.0, float(self.cz[b.z] @ b.x), self, nm, -1]
+        return got
+
+    def __call__(self, b: _Belief) -> float:
+        got = self._cache(b)
+        pr = self.pts[b.z]
         k = got[0]
-        if k < n:
-            if n - k == 1:
-                lam = (b.x * self.inv[z].a[k] + self.pad[z].a[k]).min()
-                best = lam * self.delta[z].a[k, 0]
-            else:
-                lam = (b.x[None, :] * self.inv[z].a[k:n] + self.pad[z].a[k:n]).min(axis=1)
-                best = float((lam * self.delta[z].a[k:n, 0]).max())
-            if best > got[1]:
-                got[1] = float(best)
-            got[0] = n
+        if k < pr.nlog:
+            rr = pr.within(pr.since(k), got[4])
+            if len(rr):
+                lift = (b.x[None, :] * pr.inv[rr] + pr.pad[rr]).min(axis=1) * pr.delta[rr]
+                j = int(lift.argmax())
+                if lift[j] > got[1]:
+                    got[1] = float(lift[j])
+                    got[5] = int(rr[j])
+            got[0] = pr.nlog
         return got[2] + got[1]
 
     def many(self, bs: list) -> list[float]:
         """Return [L(b) for b in bs], the rows new to each belief evaluated in one array
-        operation per observation class (same values and caches as ``__call__``)."""
+        operation per observation class (same values and caches as ``__call__``): over
+        the union of the beliefs' rows, where the extra rows of a belief are either
+        outside its support (λ = 0) or already counted in its cached best."""
         out = [0.0] * len(bs)
         groups: dict[int, list[int]] = {}
         for i, b in enumerate(bs):
-            got = b.lo
-            if got is None or got[3] is not self:
-                got = b.lo = [0, 0.0, float(self.cz[b.z] @ b.x), self]
-            if got[0] < self.inv[b.z].n:
+            got = self._cache(b)
+            if got[0] < self.pts[b.z].nlog:
                 groups.setdefault(b.z, []).append(i)
             else:
                 out[i] = got[2] + got[1]
         for z, ii in groups.items():
-            n = self.inv[z].n
             if len(ii) == 1:
                 out[ii[0]] = self(bs[ii[0]])
                 continue
-            k = min(bs[i].lo[0] for i in ii)
-            X = np.array([bs[i].x for i in ii])
-            lam = (X[:, None, :] * self.inv[z].a[None, k:n] + self.pad[z].a[None, k:n]).min(axis=2)
-            best = (lam * self.delta[z].a[k:n, 0][None, :]).max(axis=1)
+            pr = self.pts[z]
+            parts = [pr.within(pr.since(bs[i].lo[0]), bs[i].lo[4]) for i in ii]
+            rr = np.unique(np.concatenate(parts))
+            if len(rr):
+                X = np.array([bs[i].x for i in ii])
+                lam = (X[:, None, :] * pr.inv[rr][None] + pr.pad[rr][None]).min(axis=2)
+                lift = lam * pr.delta[rr][None, :]
+                arg = lift.argmax(axis=1)
             for r, i in enumerate(ii):
                 got = bs[i].lo
-                if best[r] > got[1]:
-                    got[1] = float(best[r])
-                got[0] = n
+                if len(rr) and lift[r, arg[r]] > got[1]:
+                    got[1] = float(lift[r, arg[r]])
+                    got[5] = int(rr[arg[r]])
+                got[0] = pr.nlog
                 out[i] = got[2] + got[1]
         return out
 
-    rows = 0  # rows added so far (any class): the version of L
+    def witness(self, b: _Belief) -> int:
+        """The row (point of b's class) of b's best lift at its last query, or -1."""
+        got = b.lo
+        return -1 if got is None or got[3] is not self else got[5]
 
-    def _row(self, z, inv, pad, d) -> None:
-        self.rows += 1
-        self.inv[z].add(inv)
-        self.pad[z].add(pad)
-        self.delta[z].add(d)
-
-    def add(self, b: _Belief, v: float) -> bool:
-        """Add the point (b, v) or raise b's value to v; True when b is a new point."""
+    def add(self, b: _Belief, v: float, hint: dict | None = None) -> bool:
+        """Add the point (b, v) or raise b's value to v; True when b is a new point.
+        ``hint``: {(action, class): row} of the witnesses behind v (see ``self.hint``)."""
         z = b.z
         x = b.x
         # the exact float belief: a key rounded to 9 decimals would merge beliefs that
@@ -419,18 +510,16 @@ class _Lower:
         row = self.index.get(key)
         if row is not None:
             if v > self.value[z][row]:
+                self.rows += 1
                 self.value[z][row] = v
-                px = self.beliefs[z][row][1]
-                pos = px > 0
-                self._row(z, np.where(pos, 1.0 / np.where(pos, px, 1.0), 0.0),
-                          np.where(pos, 0.0, np.inf), v - float(self.cz[z] @ px))
+                self.hint[z][row] = hint
+                self.pts[z].raise_(row, v - float(self.cz[z] @ self.beliefs[z][row][1]))
             return False
-        self.index[key] = len(self.value[z])
-        pos = x > 0
-        self._row(z, np.where(pos, 1.0 / np.where(pos, x, 1.0), 0.0), np.where(pos, 0.0, np.inf),
-                  v - float(self.cz[z] @ x))
+        self.rows += 1
+        self.index[key] = self.pts[z].add(x, b.idx, v - float(self.cz[z] @ x))
         self.beliefs[z].append((b.u, x.copy()))
         self.value[z].append(v)
+        self.hint[z].append(hint)
         self.count += 1
         return True
 
@@ -696,8 +785,8 @@ class _Search:
         """Return (min_a Q_L(b, a), argmin) over Allow(supp b); cached until L changes."""
         L = self.L
         got = b.lo
-        if got is not None and got[3] is L and len(got) > 4 and got[4] == L.rows:
-            return got[5]
+        if got is not None and got[3] is L and len(got) > 6 and got[6] == L.rows:
+            return got[7]
         best = None
         per = [(a, *_succ(self.m, b, a)) for a in self.acts(b.u)]
         vals = L.many([k for _, _, kids in per for _, k in kids])
@@ -710,15 +799,22 @@ class _Search:
             if best is None or q < best[0]:
                 best = (q, a)
         L(b)  # make sure b.lo is L's cache entry
-        b.lo[4:] = [L.rows, best]
+        b.lo[6:] = [L.rows, best]
         return best
 
     def backup_lower(self, b: _Belief) -> None:
         """Add the point (b', min_a Q_L(b', a)) at b' = the pruned b (:func:`_prune`)."""
         b = _prune(self.m, b)
         q, _ = self.q_lower(b)
-        if q > self.L(b) + 1e-9 * (1 + abs(q)):
-            if self.L.add(b, q):
+        L = self.L
+        if q > L(b) + 1e-9 * (1 + abs(q)):
+            hint = {}
+            for a in self.acts(b.u):
+                for _, k in _succ(self.m, b, a)[1]:
+                    j = L.witness(k)  # q_lower has just brought k's cache up to date
+                    if j >= 0:
+                        hint[(a, k.z)] = j
+            if L.add(b, q, hint):
                 self.stored.append(b)
 
     def sweep(self, deadline: float | None = None) -> int:

@@ -47,6 +47,7 @@ import numpy as np
 from .evidence import SubSolution
 
 SCALE_BITS = 30
+COMPILE_AT = 40  # compile a (support, action) update from its 40th use (see ``step``)
 
 
 def _weights(xs) -> list[int]:
@@ -133,19 +134,33 @@ def _intmodel(m):
 class _ClassPoints:
     """Float selection data of the points of one observation class (rows = points)."""
 
-    __slots__ = ("ids", "inv", "pad", "dl", "live")
+    __slots__ = ("ids", "inv", "pad", "dl", "live", "mask", "w")
 
     def __init__(self, ids, xs, dl, d):
+        from .bounds import support_bits
+
         n = len(ids)
         self.ids = np.array(ids, dtype=np.int64)
         x = np.zeros((n, d))
+        self.w = (d + 63) // 64
+        self.mask = np.zeros((n, self.w), dtype=np.uint64)
         for r, (pos, vals) in enumerate(xs):
             x[r, pos] = vals
+            self.mask[r] = support_bits(np.asarray(pos, dtype=np.int64), self.w)
         posm = x > 0
         self.inv = np.where(posm, 1.0 / np.where(posm, np.maximum(x, 1e-300), 1.0), 0.0)
         self.pad = np.where(posm, 0.0, np.inf)
         self.dl = np.array(dl)
         self.live = self.dl.copy()
+
+    def within(self, pz: np.ndarray) -> np.ndarray:
+        """The rows whose support lies inside the positions ``pz`` (the others have λ = 0)."""
+        from .bounds import support_bits
+
+        nm = ~support_bits(pz, self.w)
+        if self.w == 1:
+            return np.flatnonzero((self.mask[:, 0] & nm[0]) == 0)
+        return np.flatnonzero(~((self.mask & nm[None, :]) != 0).any(axis=1))
 
 
 def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
@@ -170,17 +185,21 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         qc[s] = v.numerator * (Q // v.denominator)
     cz = {z: np.array([qc[int(s)] / Q for s in st]) for z, st in m.cls.items()}
     pts = []
+    hints = getattr(lower, "hint", None)
     for z in m.cls:
-        for (u, x), v in zip(lower.beliefs[z], lower.value[z]):
-            pts.append((z, u, x, v))
+        hz = hints.get(z) if hints is not None else None
+        for r, ((u, x), v) in enumerate(zip(lower.beliefs[z], lower.value[z])):
+            pts.append((z, u, x, v, r, hz[r] if hz is not None else None))
     if max_points is not None and len(pts) > max_points:
-        pts.sort(key=lambda r: -(r[3] - float(cz[r[0]] @ r[2])))
+        pts.sort(key=lambda p: -(p[3] - float(cz[p[0]] @ p[2])))
         pts = pts[:max_points]
     # P[i] = (z, u, key, W, Vq, delta, {s: w}) ; delta = W·Vq − Σ w·qc  (> 0)
     P = []
     seen: dict = {}
+    of_row: dict = {}  # (class, row of lower) -> index in P
+    hint = []  # per P entry: the search's witnesses {(action, class): row of lower}
     qs = Q >> SCALE_BITS
-    for z, u, x, v in pts:
+    for z, u, x, v, row, h in pts:
         idx = m.local(z, u)
         st = m.cls[z][idx]
         ws = _weights(x[idx])
@@ -199,11 +218,14 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             continue
         k0 = seen.get(key)
         if k0 is not None:  # float points that round to one belief: keep the largest value
+            of_row[(z, row)] = k0
             if vq > P[k0][4]:
                 P[k0] = (z, u, key, W, vq, delta, P[k0][6])
+                hint[k0] = h
             continue
-        seen[key] = len(P)
+        seen[key] = of_row[(z, row)] = len(P)
         P.append((z, u, key, W, vq, delta, dict(zip(sts, ws))))
+        hint.append(h)
     n = len(P)
     alive = [True] * n
     # float selection data per observation class
@@ -238,39 +260,60 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         if pz is None:
             pz = pos_cache[sts] = pos[list(sts)]
         ws = ck[1::2]
+        bj, bn, bd = -1, 0, 1
+        rr = cp.within(pz)
+        if not len(rr):
+            got = best_cache[ck] = (bj, bn, bd)
+            return got
         xv = np.zeros(cp.inv.shape[1])
         xv[pz] = _floats(ws)
-        lam = (xv * cp.inv + cp.pad).min(axis=1) * cp.live
+        lam = (xv * cp.inv[rr] + cp.pad[rr]).min(axis=1) * cp.live[rr]
         r0 = int(lam.argmax())
         top = lam[r0]
-        bj, bn, bd = -1, 0, 1
         if not top > 0:
             got = best_cache[ck] = (bj, bn, bd)
             return got
-        part = np.flatnonzero(lam >= top * (1 - 1e-9))[:ties] if len(lam) > 1 else (r0,)
+        part = rr[np.flatnonzero(lam >= top * (1 - 1e-9))[:ties]] if len(lam) > 1 else rr[:1]
         cd = dict(zip(sts, ws))
         for r in part:
             j = int(cp.ids[r])
-            wj = P[j][6]
-            num = den = None
-            for s, k in wj.items():
-                x = cd.get(s)
-                if x is None:
-                    num = None
-                    break
-                if num is None or x * den < num * k:
-                    num, den = x, k
-            if num is None:
-                continue
-            ln = num * P[j][5]
-            if ln * bd > bn * den:
-                bj, bn, bd = j, ln, den
+            got = lift(j, cd)
+            if got is not None and got[0] * bd > bn * got[1]:
+                bj, (bn, bd) = j, got
         got = best_cache[ck] = (bj, bn, bd)
         return got
 
+    def lift(j, cd):
+        """(num, den): the exact homogeneous lift λ_j·δ̂_j at the successor with weights
+        cd = {s: w}, or None when supp b_j is not inside it."""
+        num = den = None
+        for s, k in P[j][6].items():
+            x = cd.get(s)
+            if x is None:
+                return None
+            if num is None or x * den < num * k:
+                num, den = x, k
+        return num * P[j][5], den
+
     users: dict[int, set] = {}
     wit: list = [None] * n
-    uses: dict = {}  # (support, action) -> count: compile the update from the third use
+    # (support, action) -> uses, over every check of this model: generating and compiling
+    # one update function costs ~0.36 ms, a call saves ~9 µs over ``_direct`` (RockSample
+    # [5,5]: 17 000 of 25 000 supports × actions are met once in a check), so compile
+    # from the COMPILE_AT-th use only
+    uses: dict = im.__dict__.setdefault("_uses", {})
+    target = problem.target
+    succ_corner: dict = {}  # (s, a) -> Q·D·C(s, a) + L·Σ_{t ∉ T} P(s, a, t)·Q·corner(t)
+
+    def corner_row(s, a):
+        got = succ_corner.get((s, a))
+        if got is None:
+            acc = 0
+            for t, p, _ in im.trans[s][a]:
+                if t not in target:
+                    acc += p * qc[t]
+            got = succ_corner[(s, a)] = Q * D * im.cost[s][a] + Lsc * acc
+        return got
 
     def step(sts, a, key):
         k = (sts, a)
@@ -278,7 +321,7 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         if f is not None:
             return f(key)
         c = uses[k] = uses.get(k, 0) + 1
-        if c >= 3:
+        if c >= COMPILE_AT:
             return im.compiled(sts, a)(key)
         return _direct(im, key, a)
 
@@ -287,32 +330,50 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         lhs = Lsc * D * W * vq
         sts = key[0::2]
         mine = {}
+        hi = hint[i] or {}
         for a in point_actions(problem, win, u):
-            c, live, _ = step(sts, a, key)
-            rhs = Q * D * c
+            # the cost and corner terms first, straight from the point's weights:
+            # Σ_z L·g_z·Σ_s w'_z(s)·Qcorner(s) = L·Σ_{t ∉ T} u(t)·Qcorner(t) with
+            # u(t) = Σ_s w(s)·P(s, a, t); often enough for actions other than the best
+            # one, which then need no successor beliefs. Else witness lifts, most
+            # probable successor first, until it passes
+            rhs = 0
+            for s, w in wd.items():
+                rhs += w * corner_row(s, a)
             if rhs >= lhs:
                 continue
-            # the corner terms first (cheap): often enough for actions other than the
-            # best one; then witness lifts, most probable successor first, until it passes
-            gs = []
-            for g, ck in live:
-                lc = 0
-                for s, w in zip(ck[0::2], ck[1::2]):
-                    lc += w * qc[s]
-                rhs += Lsc * g * lc
-                gs.append((g * sum(ck[1::2]), g, ck))
-            if rhs >= lhs:
-                continue
+            _, live, _ = step(sts, a, key)
+            gs = [(g * sum(ck[1::2]), g, ck) for g, ck in live]
             gs.sort(key=lambda r: -r[0])
+            # witnesses: the search's (the points behind its value; one exact λ each),
+            # else the float-best live point; if that fails, the float-best everywhere
+            rhs0 = rhs
             ok = False
-            for _, g, ck in gs:
-                j, bn, bd = best(ck)
-                if j >= 0:
-                    rhs += (Lsc * g * bn) // bd
-                    mine[(a, obs[ck[0]])] = j
-                    if rhs >= lhs:
-                        ok = True
-                        break
+            for tries in ((True, False) if hi else (False,)):
+                rhs, got = rhs0, {}
+                for _, g, ck in gs:
+                    z2 = obs[ck[0]]
+                    w = None
+                    if tries:
+                        j = hi.get((a, z2))
+                        if j is not None:
+                            j = of_row.get((z2, j))
+                        if j is not None and alive[j]:
+                            lf = lift(j, dict(zip(ck[0::2], ck[1::2])))
+                            if lf is not None:
+                                w = (j, *lf)
+                    if w is None:
+                        w = best(ck)
+                    j, bn, bd = w
+                    if j >= 0:
+                        rhs += (Lsc * g * bn) // bd
+                        got[(a, z2)] = j
+                        if rhs >= lhs:
+                            ok = True
+                            break
+                if ok:
+                    mine.update(got)
+                    break
             if not ok:
                 return False
         wit[i] = mine
