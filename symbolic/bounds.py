@@ -1794,42 +1794,40 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     # of the checks with points, "lower0": s with no points. With a time limit the search
     # stops when the predicted cost of certifying what it has would reach the deadline.
     ccost: dict = {"lower": []}
+    rows_checked = 0  # lower.rows at the last lower check
 
     def est_upper() -> float:
         t_u, n_u = ccost.get("upper", (0.0, 0))
         return 1.3 * t_u * max(1.0, len(upper.nodes) / max(1, n_u)) + 0.25
 
     def est_lower() -> float:
-        """Predicted seconds of the lower check for the current points: the last check's
-        time ×1.2 plus the new points at the slope of the line through the last two
-        measured checks (through the no-point check with one), ×2, plus 0.5 s."""
+        """Predicted seconds of the lower check for the current points. A check re-checks
+        only the points added or raised since the last one (``lowercert``'s memo; the
+        others cost ~20 µs each), so: the changes since the last check (``lower.rows``
+        counts them) at the last check's seconds per change, ×2, plus the fixed part."""
         t0l = ccost.get("lower0", 0.0)
         ms = ccost["lower"]
         n = lower.count
         if not ms:
             return 1.3 * (t0l + 0.02 * n)  # no measurement yet: a guess of 20 ms a point
-        t2, n2 = ms[-1]
-        per = max(0.0, t2 - t0l) / max(1, n2)
-        if len(ms) > 1 and ms[-2][1] < n2:
-            t1, n1 = ms[-2]
-            per = max(0.0, (t2 - t1) / (n2 - n1), 0.25 * per)
-        # re-checking the n2 points of the last check costs at most its time (the compiled
-        # integer rows are cached); the new points cost ``per`` each, doubled (a check
-        # that misses the deadline certifies nothing: on the loaded 2-core machine the
-        # ×1.3 margin lost the whole last check of a noisy-Hallway run)
-        return 1.2 * t2 + 2.0 * per * max(0, n - n2) + 0.5
+        t2, w2 = ms[-1]
+        per = max(0.0, t2 - t0l) / max(1, w2)
+        # the changes cost ``per`` each, doubled (a check that misses the deadline
+        # certifies nothing: on the loaded 2-core machine the ×1.3 margin lost the whole
+        # last check of a noisy-Hallway run)
+        return 1.2 * t0l + 2.0 * per * max(0, lower.rows - rows_checked) + 4e-5 * n + 0.5
 
     def certify(udead, ldead, with_lower=True):
         """Certify the current controller (until ``udead``) and, unless ``with_lower`` is
         False, the points (until ``ldead``)."""
-        nonlocal best_lower, best_upper, best_fsc, best_sub
+        nonlocal best_lower, best_upper, best_fsc, best_sub, rows_checked
         init = {}
         for _, b in search.roots:
             v, j = upper.best(b)
             if j >= 0:
                 init[b.z] = j
         t0 = time.monotonic()
-        nn, npts = len(upper.nodes), lower.count
+        nn, npts, rows = len(upper.nodes), lower.count, lower.rows
         if len(init) == len(search.roots):
             fsc = certify_upper(problem, upper.nodes, upper.alpha, init, m, udead)
             if fsc is not None:
@@ -1845,7 +1843,9 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             if npts == 0:
                 ccost["lower0"] = t2 - t1
             else:  # (a timed-out check: its time is a lower bound on the cost)
-                ccost["lower"].append((t2 - t1, npts))
+                ccost["lower"].append((t2 - t1, rows - rows_checked))
+            if sub is not None:  # (a check that timed out leaves no memo)
+                rows_checked = rows
         t2 = time.monotonic()
         stats.setdefault("certify", []).append((round(t1 - t0, 3), round(t2 - t1, 3),
                                                 npts if with_lower else 0, nn))

@@ -199,23 +199,35 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
     of_row: dict = {}  # (class, row of lower) -> index in P
     hint = []  # per P entry: the search's witnesses {(action, class): row of lower}
     qs = Q >> SCALE_BITS
+    # the integer form of each float point and its exact output, kept on ``lower`` for the
+    # next check (same corners): (class, row) -> (v, entry), key -> (vq, output point)
+    prep = getattr(lower, "_prep", None)
+    if prep is None or prep[0] != Q or prep[1] != qc:
+        prep = (Q, qc, {}, {})
     for z, u, x, v, row, h in pts:
-        idx = m.local(z, u)
-        st = m.cls[z][idx]
-        ws = _weights(x[idx])
-        g = 0
-        for w in ws:
-            g = gcd(g, w)
-        if g > 1:
-            ws = [w // g for w in ws]
-        sts = [int(s) for s in st]
-        key = tuple(y for pair in zip(sts, ws) for y in pair)
-        W = sum(ws)
-        y = v * (1 - 1e-7)
-        vq = (math.floor(y * sc) if y > 0 else 0) * qs
-        delta = W * vq - sum(w * qc[s] for s, w in zip(sts, ws))
-        if delta <= 0:
+        got = prep[2].get((z, row))
+        if got is not None and got[0] == v:
+            ent = got[1]
+        else:
+            idx = m.local(z, u)
+            st = m.cls[z][idx]
+            ws = _weights(x[idx])
+            g = 0
+            for w in ws:
+                g = gcd(g, w)
+            if g > 1:
+                ws = [w // g for w in ws]
+            sts = [int(s) for s in st]
+            key = tuple(y for pair in zip(sts, ws) for y in pair)
+            W = sum(ws)
+            y = v * (1 - 1e-7)
+            vq = (math.floor(y * sc) if y > 0 else 0) * qs
+            delta = W * vq - sum(w * qc[s] for s, w in zip(sts, ws))
+            ent = (key, W, vq, delta, dict(zip(sts, ws))) if delta > 0 else None
+            prep[2][(z, row)] = (v, ent)
+        if ent is None:
             continue
+        key, W, vq, delta, wd = ent
         k0 = seen.get(key)
         if k0 is not None:  # float points that round to one belief: keep the largest value
             of_row[(z, row)] = k0
@@ -224,25 +236,40 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                 hint[k0] = h
             continue
         seen[key] = of_row[(z, row)] = len(P)
-        P.append((z, u, key, W, vq, delta, dict(zip(sts, ws))))
+        P.append((z, u, key, W, vq, delta, wd))
         hint.append(h)
     n = len(P)
     alive = [True] * n
-    # float selection data per observation class
-    bycls: dict[int, tuple[list, list, list]] = {}
+    # float selection data per observation class, built when a witness is first looked
+    # up there (with the reused results and the search's witnesses, often never)
+    members: dict[int, list] = {}
+    for i, e in enumerate(P):
+        members.setdefault(e[0], []).append(i)
     pos = m.pos
-    for i, (z, u, key, W, vq, delta, wd) in enumerate(P):
-        r = bycls.setdefault(z, ([], [], []))
-        r[0].append(i)
-        sts = key[0::2]
-        f = _floats(key[1::2])
-        r[1].append((pos[list(sts)], f / f.sum()))
-        r[2].append(delta / (W * Q))
-    cls = {z: _ClassPoints(ids, xs, dl, len(m.cls[z])) for z, (ids, xs, dl) in bycls.items()}
-    row_of = {}
-    for z, cp in cls.items():
-        for r, i in enumerate(cp.ids):
-            row_of[int(i)] = (cp, r)
+    cls: dict = {}
+    row_of: dict = {}
+
+    def cls_of(z):
+        cp = cls.get(z, 0)
+        if cp != 0:
+            return cp
+        ids = members.get(z)
+        if not ids:
+            cp = cls[z] = None
+            return cp
+        xs, dl = [], []
+        for i in ids:
+            _, _, key, W, _, delta, _ = P[i]
+            f = _floats(key[1::2])
+            xs.append((pos[list(key[0::2])], f / f.sum()))
+            dl.append(delta / (W * Q))
+        cp = cls[z] = _ClassPoints(ids, xs, dl, len(m.cls[z]))
+        for r, i in enumerate(ids):
+            row_of[i] = (cp, r)
+            if not alive[i]:
+                cp.live[r] = -1.0
+        return cp
+
     pos_cache: dict = {}
     best_cache: dict = {}  # successor key -> (j, lift numerator, lift denominator)
 
@@ -252,7 +279,7 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         if got is not None and (got[0] < 0 or alive[got[0]]):
             return got
         sts = ck[0::2]
-        cp = cls.get(obs[sts[0]])
+        cp = cls_of(obs[sts[0]])
         if cp is None:
             got = best_cache[ck] = (-1, 0, 1)
             return got
@@ -381,7 +408,34 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             users.setdefault(j, set()).add(i)
         return True
 
-    dirty = list(range(n))
+    # the last check on this ``lower`` (same corners): key -> (vq, {(a, z): witness key}).
+    # A point at the same belief with a value not above the one that passed, whose
+    # witnesses are candidates again with values not below theirs then, passes with the
+    # same witnesses: every lift λ_j·δ̂_j only grew (λ_j depends on the beliefs only, δ̂_j
+    # grows with v_j) and the left side did not. It is marked a user of its witnesses, so
+    # it is checked again if one of them is dropped now.
+    memo = getattr(lower, "_checked", None)
+    if memo is None or memo[0] != Q or memo[1] != qc:
+        memo = None
+    dirty = []
+    reused = 0
+    for i in range(n):
+        old = None if memo is None else memo[2].get(P[i][2])
+        if old is not None and P[i][4] <= old[0]:
+            ws = {}
+            for k, kj in old[1].items():
+                j, oj = seen.get(kj), memo[2].get(kj)
+                if j is None or oj is None or P[j][4] < oj[0]:
+                    ws = None
+                    break
+                ws[k] = j
+            if ws is not None:
+                wit[i] = ws
+                for j in set(ws.values()):
+                    users.setdefault(j, set()).add(i)
+                reused += 1
+                continue
+        dirty.append(i)
     rounds = 0
     while dirty:
         rounds += 1
@@ -393,8 +447,9 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                 return None
             if not check(i):
                 alive[i] = False
-                cp, r = row_of[i]
-                cp.live[r] = -1.0
+                got = row_of.get(i)
+                if got is not None:
+                    got[0].live[got[1]] = -1.0
                 dropped.append(i)
         if not dropped:
             break
@@ -407,8 +462,18 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
     points, witness = [], []
     for i in keep:
         z, u, key, W, vq, delta, wd = P[i]
-        points.append(({s: Fraction(w, W) for s, w in wd.items()}, Fraction(vq, Q)))
+        got = prep[3].get(key)
+        if got is None or got[0] != vq:
+            got = prep[3][key] = (vq, ({s: Fraction(w, W) for s, w in wd.items()},
+                                       Fraction(vq, Q)))
+        points.append(got[1])
         witness.append({k: new[j] for k, j in wit[i].items() if alive[j]})
     sub = SubSolution(corners=dict(corners), points=points, witness=witness)
-    sub.stats = {"candidates": n, "kept": len(points), "rounds": rounds}
+    sub.stats = {"candidates": n, "kept": len(points), "rounds": rounds, "reused": reused}
+    try:
+        lower._prep = prep
+        lower._checked = (Q, qc, {P[i][2]: (P[i][4], {k: P[j][2] for k, j in wit[i].items()})
+                                  for i in keep})
+    except AttributeError:  # a read-only stand-in for _Lower: no memo
+        pass
     return sub
