@@ -327,6 +327,9 @@ class _Rows:
         return self.a[: self.n]
 
 
+FILTER_MIN = 48  # fewer rows than this are evaluated without the support filter
+
+
 class _PointRows:
     """The rows of one observation class's points: row r is point r (raised in place).
 
@@ -382,30 +385,37 @@ class _PointRows:
         self.delta[r] = delta
         self._logged(r)
 
-    def since(self, k: int):
-        """The rows a belief that has seen ``k`` log entries must evaluate (a slice of all
-        rows when that is no more work)."""
+    def since(self, k: int) -> np.ndarray:
+        """The rows a belief that has seen ``k`` log entries must evaluate (all rows when
+        that is no more work)."""
         if k == 0 or self.nlog - k >= self.n:
-            return slice(0, self.n)
+            return np.arange(self.n)
         return self.log[k:self.nlog]
 
-    def within(self, rows, nm: np.ndarray) -> np.ndarray:
-        """Those of ``rows`` whose support lies inside the support with complement bits nm."""
+    def within(self, rows: np.ndarray, nms: np.ndarray) -> np.ndarray:
+        """Those of ``rows`` whose support lies inside the support of at least one of the
+        beliefs with complement bits ``nms`` (one row of words each). Few rows are
+        returned as they are (filtering them costs more than it saves; the others only
+        add λ = 0 terms)."""
+        if len(rows) <= FILTER_MIN:
+            return rows
         mk = self.mask[rows]
         if self.w == 1:
-            ok = (mk[:, 0] & nm[0]) == 0
+            ok = (mk[None, :, 0] & nms[:, :1]) == 0
         else:
-            ok = ~((mk & nm[None, :]) != 0).any(axis=1)
-        if isinstance(rows, slice):
-            return np.flatnonzero(ok)
-        return rows[ok]
+            ok = ~((mk[None, :, :] & nms[:, None, :]) != 0).any(axis=2)
+        return rows[ok.any(axis=0)] if len(nms) > 1 else rows[ok[0]]
 
 
 def support_bits(idx: np.ndarray, w: int) -> np.ndarray:
     """The positions ``idx`` as bits of w 64-bit words."""
-    out = np.zeros(w, dtype=np.uint64)
-    np.bitwise_or.at(out, idx >> 6, np.left_shift(np.uint64(1), (idx & 63).astype(np.uint64)))
-    return out
+    bits = 0
+    for i in idx.tolist():
+        bits |= 1 << i
+    if w == 1:
+        return np.array([bits], dtype=np.uint64)
+    return np.array([(bits >> (64 * k)) & 0xFFFFFFFFFFFFFFFF for k in range(w)],
+                    dtype=np.uint64)
 
 
 class _Lower:
@@ -449,7 +459,7 @@ class _Lower:
         pr = self.pts[b.z]
         k = got[0]
         if k < pr.nlog:
-            rr = pr.within(pr.since(k), got[4])
+            rr = pr.within(pr.since(k), got[4][None, :])
             if len(rr):
                 lift = (b.x[None, :] * pr.inv[rr] + pr.pad[rr]).min(axis=1) * pr.delta[rr]
                 j = int(lift.argmax())
@@ -477,8 +487,9 @@ class _Lower:
                 out[ii[0]] = self(bs[ii[0]])
                 continue
             pr = self.pts[z]
-            parts = [pr.within(pr.since(bs[i].lo[0]), bs[i].lo[4]) for i in ii]
-            rr = np.unique(np.concatenate(parts))
+            # the rows new to any of them (the others' cached bests cover the rest)
+            rr = pr.within(pr.since(min(bs[i].lo[0] for i in ii)),
+                           np.array([bs[i].lo[4] for i in ii]))
             if len(rr):
                 X = np.array([bs[i].x for i in ii])
                 lam = (X[:, None, :] * pr.inv[rr][None] + pr.pad[rr][None]).min(axis=2)
