@@ -12,6 +12,7 @@ from fractions import Fraction as F
 from pathlib import Path
 
 import numpy as np
+import pytest
 from hypothesis import HealthCheck, assume, given, settings
 from hypothesis import strategies as hst
 
@@ -206,3 +207,118 @@ def test_random_pomdps_certified_lower_is_below_the_optimum(problem, mass):
     assert lo <= paper.upper
     if paper.iteration.closed is not None:  # exact optimum known
         assert lo <= paper.lower
+
+
+def _sawtooth_by_hand(lower, b) -> float:
+    """max(0, max_j λ_j(b)·(v_j − Lc(b_j))) + Lc(b) over every point, from the point lists."""
+    cz = lower.cz[b.z]
+    best = 0.0
+    for (u, x), v in zip(lower.beliefs[b.z], lower.value[b.z]):
+        pos = x > 0
+        if not (b.x[pos] > 0).all():
+            continue
+        best = max(best, float((b.x[pos] / x[pos]).min()) * (v - float(cz @ x)))
+    return float(cz @ b.x) + best
+
+
+def _kids_of(m, search, depth=2):
+    out, todo = [], [search.roots[0][1]]
+    for _ in range(depth):
+        nxt = []
+        for b in todo:
+            for a in search.acts(b.u):
+                nxt += [k for _, k in B._succ(m, b, a)[1]]
+        out += nxt
+        todo = nxt
+    return out
+
+
+def test_support_filtered_queries_equal_the_full_sawtooth(monkeypatch):
+    """The support bits only skip rows with λ = 0: with the filter forced on every query
+    (and off), L(b) is the full max over all points, computed by hand; raised points
+    overwrite their rows and cached beliefs see the raise."""
+    p = grid()
+    win, m, corners, lower, search = _setup(p)
+    for _ in range(60):
+        search.lower_trial(search.roots[0][1])
+    kids = _kids_of(m, search) + [B._Belief(b.z, b.u, b.x, b.idx) for b in search.stored]
+    assert len(kids) > 10
+    for fmin in (0, 10 ** 9):
+        monkeypatch.setattr(B, "FILTER_MIN", fmin)
+        for k in kids:
+            k.lo = None
+        got = lower.many(kids)
+        want = [_sawtooth_by_hand(lower, k) for k in kids]
+        assert np.allclose(got, want, rtol=1e-12, atol=1e-12)
+        assert any(g > lower.base(k) + 1e-9 for g, k in zip(got, kids))
+        for k in kids:
+            k.lo = None
+        assert np.allclose([lower(k) for k in kids], want, rtol=1e-12, atol=1e-12)
+    # raise the point behind some belief's lift: the cached belief sees the new value
+    k = next(k for g, k in zip(got, kids) if g > lower.base(k) + 1e-9)
+    j = lower.witness(k)
+    z = k.z
+    u, x = lower.beliefs[z][j]
+    pb = B._Belief(z, u, x, m.local(z, u))
+    n0, v0 = lower.count, lower.value[z][j]
+    assert not lower.add(pb, v0 + 1.0)  # a raise, not a new point
+    assert lower.count == n0 and lower.pts[z].n == len(lower.value[z])
+    assert lower(k) == pytest.approx(_sawtooth_by_hand(lower, k), rel=1e-12)
+    assert lower(k) > got[kids.index(k)]
+
+
+def test_check_memo_reuses_passed_points_and_rechecks_raised_ones():
+    """A second check on the same lower bound re-checks nothing (same sub-solution); an
+    inflated point is not taken from the memo: it fails and its users are re-checked;
+    every result passes the independent checks."""
+    p = grid()
+    win, m, corners, lower, search = _setup(p)
+    for _ in range(60):
+        search.lower_trial(search.roots[0][1])
+    s1 = LC.certify_lower(p, win, m, corners, lower)
+    assert s1.stats["reused"] == 0 and s1.stats["kept"] == s1.stats["candidates"] > 10
+    s2 = LC.certify_lower(p, win, m, corners, lower)
+    assert s2.stats["reused"] == s2.stats["candidates"] == s1.stats["candidates"]
+    assert s2.points == s1.points and s2.witness == s1.witness
+    lo = check_subsolution(p, win, s2)
+    check_witnesses(p, win, s2)
+    # more search: new and raised points are checked, the rest reused
+    for _ in range(20):
+        search.lower_trial(search.roots[0][1])
+    s3 = LC.certify_lower(p, win, m, corners, lower)
+    assert 0 < s3.stats["reused"] < s3.stats["candidates"]
+    assert check_subsolution(p, win, s3) >= lo
+    check_witnesses(p, win, s3)
+    # an inflated value: the memo must not pass it (its value is above the one checked)
+    used = {}
+    for w in s3.witness:
+        for j in w.values():
+            used[j] = used.get(j, 0) + 1
+    assert used
+    z = max(lower.value, key=lambda z: len(lower.value[z]))
+    lower.value[z][-1] *= 1.5
+    s4 = LC.certify_lower(p, win, m, corners, lower)
+    assert s4.stats["kept"] < s4.stats["candidates"]
+    assert s4.stats["reused"] < s3.stats["candidates"]
+    check_subsolution(p, win, s4)
+    check_witnesses(p, win, s4)
+
+
+def test_search_witness_hints_certify_the_same_points():
+    """The search's recorded witnesses are only a first choice: with and without them the
+    check keeps every point, and the hinted sub-solution passes the independent checks."""
+    p = grid()
+    win, m, corners, lower, search = _setup(p)
+    for _ in range(60):
+        search.lower_trial(search.roots[0][1])
+    search.sweep()
+    assert any(h for hz in lower.hint.values() for h in hz)
+
+    class Bare:  # the same points without hints (and no memo)
+        beliefs, value = lower.beliefs, lower.value
+
+    with_h = LC.certify_lower(p, win, m, corners, lower)
+    without = LC.certify_lower(p, win, m, corners, Bare())
+    assert with_h.stats["kept"] == without.stats["kept"] == without.stats["candidates"]
+    assert check_subsolution(p, win, with_h) == check_subsolution(p, win, without)
+    check_witnesses(p, win, with_h)
