@@ -38,13 +38,17 @@ Three stages, the first two in floats (numpy), the last one exact:
    float-chosen *witness* point j (L_j ≤ L_saw, so passing implies the full check);
    failing points are dropped until a fixpoint (dropping lowers those terms). The
    witnesses go into the certificate, so the checker does one interpolation per successor.
+   The first choice of witness is the point the search used for that successor when it
+   computed v; a point that passed the last check and has not been raised (nor any of
+   its witnesses lowered) passes again without work (``lowercert``'s memo).
 
 Schedule under a time limit (stages 2 and 3 alternate: search chunk, exact checks). The
-checks are all-or-nothing and the lower one costs time per point, so every check's time
-is measured; the first search chunk is short (a fifth of what is left, or less when a
-guess of 20 ms a point says its check would pass the deadline), later chunks stop when
-the predicted cost of certifying their points (the line through the last two measured
-checks, new points ×2) would pass the deadline. After the last lower check the remaining time goes
+checks are all-or-nothing and the lower one costs time per point added or raised since
+the last check, so every check's time is measured; the first search chunk is short (a
+fifth of what is left, or less when a guess of 20 ms a point says its check would pass
+the deadline), later chunks stop when the predicted cost of certifying their changes (the
+last check's seconds per change, ×2) would pass the deadline. After the last lower check
+the remaining time goes
 to the search for the upper bound, whose check is cheap and is made alone. Every check
 gets the deadline itself, so the solve returns within about a second of the limit.
 

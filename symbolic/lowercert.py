@@ -27,12 +27,25 @@ by D·L·Q·Σw (probabilities P/D, costs C/L, ``beliefs.IntModel``), reads
 
 with u|z = g_z·w'_z the unnormalised successor. Rounding each last term down only
 lowers the right-hand side, so passing the integer check implies (*) exactly. No
-Fraction appears in the loop; floats only *choose* the witness (the float λ·(v − Lc)
-over the live points of the successor's observation class, top few evaluated exactly).
+Fraction appears in the loop; floats only *choose* the witness: first the point whose
+float lift the search used for that successor when it computed v (``bounds._Lower.hint``,
+one exact λ), else (or when the check fails with those) the float-best λ·(v − Lc) over
+the live points of the successor's class whose support lies inside the successor's
+(support bits; the others have λ = 0), top few evaluated exactly. The cost and corner
+terms of an action are summed from the point's own weights (Σ_s w(s)·[Q·D·C(s, a) +
+L·Σ_{t ∉ T} P(s, a, t)·Qcorner(t)], the same integer as over the successors), so an
+action that passes on them needs no successor beliefs.
 
 Dropping a failing point can only lower the witness terms of points that used it, so
 those are checked again until a fixpoint (the surviving points pass with surviving
 witnesses only).
+
+Memo. The last check's result stays on ``lower`` (same corners): a point at the same
+integer belief whose value is not above the one that passed, and whose witnesses are
+candidates again with values not below theirs then, passes with the same witnesses
+(λ_j depends on the beliefs only, δ̂_j grows with v_j, the left side did not grow). It is
+registered as a user of those witnesses, so it is checked again if one is dropped. A
+check therefore costs time per point added or raised since the last one.
 """
 
 from __future__ import annotations
