@@ -750,6 +750,9 @@ class _Bottom:
 # ---------------------------------------------------------------------------------------
 # Stage 2: the search.
 
+SWEEP_RESUME = True  # a sweep cut by its deadline resumes there next time (A/B runs)
+
+
 class _Search:
     def __init__(self, problem, win, m: _Model, lower: _Lower, upper: _Upper, eps: float,
                  mode: str, max_depth: int = 250):
@@ -832,18 +835,25 @@ class _Search:
             if L.add(b, q, hint):
                 self.stored.append(b)
 
+    sweep_at = 0  # where the last sweep was cut (SWEEP_RESUME)
+
     def sweep(self, deadline: float | None = None) -> int:
         """Back up every stored point once, newest first (PBVI-style: lifts found deep
         in one trial reach the points of other trials). Returns the number raised."""
         n = 0
         rows = self.L.rows
-        for i in range(len(self.stored) - 1, -1, -1):
+        top = len(self.stored)
+        if SWEEP_RESUME and 0 < self.sweep_at < top:
+            top = self.sweep_at  # resume the pass a deadline cut (older points get their turn)
+        for i in range(top - 1, -1, -1):
             if deadline is not None and (i & 31) == 0 and time.monotonic() > deadline:
-                break
+                self.sweep_at = i + 1
+                return n
             self.backup_lower(self.stored[i])
             if self.L.rows != rows:
                 rows = self.L.rows
                 n += 1
+        self.sweep_at = 0
         return n
 
     def backup_upper(self, b: _Belief) -> None:

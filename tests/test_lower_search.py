@@ -322,3 +322,27 @@ def test_search_witness_hints_certify_the_same_points():
     assert with_h.stats["kept"] == without.stats["kept"] == without.stats["candidates"]
     assert check_subsolution(p, win, with_h) == check_subsolution(p, win, without)
     check_witnesses(p, win, with_h)
+
+
+def test_a_cut_sweep_resumes_where_it_stopped(monkeypatch):
+    """A sweep cut by its deadline records where; the next one backs up the older points
+    from there (not the newest again), and a full pass starts over at the newest."""
+    p = grid()
+    win, m, corners, lower, search = _setup(p)
+    for _ in range(60):
+        search.lower_trial(search.roots[0][1])
+    n = len(search.stored)
+    assert n > 40
+    seen = []
+    monkeypatch.setattr(search, "backup_lower", lambda b: seen.append(search.stored.index(b)))
+    clock = iter([0.0] + [1e18] * 10 ** 6)  # the clock is read at i = 64, 32, 0 (i & 31 == 0)
+    monkeypatch.setattr(B.time, "monotonic", lambda: next(clock))
+    search.sweep(deadline=1.0)  # cut at the second reading
+    cut = search.sweep_at
+    assert 0 < cut < n and seen == list(range(n - 1, cut - 1, -1))
+    seen.clear()
+    search.sweep()
+    assert seen == list(range(cut - 1, -1, -1)) and search.sweep_at == 0
+    seen.clear()
+    search.sweep()
+    assert seen == list(range(n - 1, -1, -1))
