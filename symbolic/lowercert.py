@@ -27,12 +27,25 @@ by D·L·Q·Σw (probabilities P/D, costs C/L, ``beliefs.IntModel``), reads
 
 with u|z = g_z·w'_z the unnormalised successor. Rounding each last term down only
 lowers the right-hand side, so passing the integer check implies (*) exactly. No
-Fraction appears in the loop; floats only *choose* the witness (the float λ·(v − Lc)
-over the live points of the successor's observation class, top few evaluated exactly).
+Fraction appears in the loop; floats only *choose* the witness: first the point whose
+float lift the search used for that successor when it computed v (``bounds._Lower.hint``,
+one exact λ), else (or when the check fails with those) the float-best λ·(v − Lc) over
+the live points of the successor's class whose support lies inside the successor's
+(support bits; the others have λ = 0), top few evaluated exactly. The cost and corner
+terms of an action are summed from the point's own weights (Σ_s w(s)·[Q·D·C(s, a) +
+L·Σ_{t ∉ T} P(s, a, t)·Qcorner(t)], the same integer as over the successors), so an
+action that passes on them needs no successor beliefs.
 
 Dropping a failing point can only lower the witness terms of points that used it, so
 those are checked again until a fixpoint (the surviving points pass with surviving
 witnesses only).
+
+Memo. The last check's result stays on ``lower`` (same corners): a point at the same
+integer belief whose value is not above the one that passed, and whose witnesses are
+candidates again with values not below theirs then, passes with the same witnesses
+(λ_j depends on the beliefs only, δ̂_j grows with v_j, the left side did not grow). It is
+registered as a user of those witnesses, so it is checked again if one is dropped. A
+check therefore costs time per point added or raised since the last one.
 """
 
 from __future__ import annotations
@@ -47,6 +60,7 @@ import numpy as np
 from .evidence import SubSolution
 
 SCALE_BITS = 30
+COMPILE_AT = 40  # compile a (support, action) update from its 40th use (see ``step``)
 
 
 def _weights(xs) -> list[int]:
@@ -133,19 +147,33 @@ def _intmodel(m):
 class _ClassPoints:
     """Float selection data of the points of one observation class (rows = points)."""
 
-    __slots__ = ("ids", "inv", "pad", "dl", "live")
+    __slots__ = ("ids", "inv", "pad", "dl", "live", "mask", "w")
 
     def __init__(self, ids, xs, dl, d):
+        from .bounds import support_bits
+
         n = len(ids)
         self.ids = np.array(ids, dtype=np.int64)
         x = np.zeros((n, d))
+        self.w = (d + 63) // 64
+        self.mask = np.zeros((n, self.w), dtype=np.uint64)
         for r, (pos, vals) in enumerate(xs):
             x[r, pos] = vals
+            self.mask[r] = support_bits(np.asarray(pos, dtype=np.int64), self.w)
         posm = x > 0
         self.inv = np.where(posm, 1.0 / np.where(posm, np.maximum(x, 1e-300), 1.0), 0.0)
         self.pad = np.where(posm, 0.0, np.inf)
         self.dl = np.array(dl)
         self.live = self.dl.copy()
+
+    def within(self, pz: np.ndarray) -> np.ndarray:
+        """The rows whose support lies inside the positions ``pz`` (the others have λ = 0)."""
+        from .bounds import support_bits
+
+        nm = ~support_bits(pz, self.w)
+        if self.w == 1:
+            return np.flatnonzero((self.mask[:, 0] & nm[0]) == 0)
+        return np.flatnonzero(~((self.mask & nm[None, :]) != 0).any(axis=1))
 
 
 def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
@@ -170,57 +198,91 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         qc[s] = v.numerator * (Q // v.denominator)
     cz = {z: np.array([qc[int(s)] / Q for s in st]) for z, st in m.cls.items()}
     pts = []
+    hints = getattr(lower, "hint", None)
     for z in m.cls:
-        for (u, x), v in zip(lower.beliefs[z], lower.value[z]):
-            pts.append((z, u, x, v))
+        hz = hints.get(z) if hints is not None else None
+        for r, ((u, x), v) in enumerate(zip(lower.beliefs[z], lower.value[z])):
+            pts.append((z, u, x, v, r, hz[r] if hz is not None else None))
     if max_points is not None and len(pts) > max_points:
-        pts.sort(key=lambda r: -(r[3] - float(cz[r[0]] @ r[2])))
+        pts.sort(key=lambda p: -(p[3] - float(cz[p[0]] @ p[2])))
         pts = pts[:max_points]
     # P[i] = (z, u, key, W, Vq, delta, {s: w}) ; delta = W·Vq − Σ w·qc  (> 0)
     P = []
     seen: dict = {}
+    of_row: dict = {}  # (class, row of lower) -> index in P
+    hint = []  # per P entry: the search's witnesses {(action, class): row of lower}
     qs = Q >> SCALE_BITS
-    for z, u, x, v in pts:
-        idx = m.local(z, u)
-        st = m.cls[z][idx]
-        ws = _weights(x[idx])
-        g = 0
-        for w in ws:
-            g = gcd(g, w)
-        if g > 1:
-            ws = [w // g for w in ws]
-        sts = [int(s) for s in st]
-        key = tuple(y for pair in zip(sts, ws) for y in pair)
-        W = sum(ws)
-        y = v * (1 - 1e-7)
-        vq = (math.floor(y * sc) if y > 0 else 0) * qs
-        delta = W * vq - sum(w * qc[s] for s, w in zip(sts, ws))
-        if delta <= 0:
+    # the integer form of each float point and its exact output, kept on ``lower`` for the
+    # next check (same corners): (class, row) -> (v, entry), key -> (vq, output point)
+    prep = getattr(lower, "_prep", None)
+    if prep is None or prep[0] != Q or prep[1] != qc:
+        prep = (Q, qc, {}, {})
+    for z, u, x, v, row, h in pts:
+        got = prep[2].get((z, row))
+        if got is not None and got[0] == v:
+            ent = got[1]
+        else:
+            idx = m.local(z, u)
+            st = m.cls[z][idx]
+            ws = _weights(x[idx])
+            g = 0
+            for w in ws:
+                g = gcd(g, w)
+            if g > 1:
+                ws = [w // g for w in ws]
+            sts = [int(s) for s in st]
+            key = tuple(y for pair in zip(sts, ws) for y in pair)
+            W = sum(ws)
+            y = v * (1 - 1e-7)
+            vq = (math.floor(y * sc) if y > 0 else 0) * qs
+            delta = W * vq - sum(w * qc[s] for s, w in zip(sts, ws))
+            ent = (key, W, vq, delta, dict(zip(sts, ws))) if delta > 0 else None
+            prep[2][(z, row)] = (v, ent)
+        if ent is None:
             continue
+        key, W, vq, delta, wd = ent
         k0 = seen.get(key)
         if k0 is not None:  # float points that round to one belief: keep the largest value
+            of_row[(z, row)] = k0
             if vq > P[k0][4]:
                 P[k0] = (z, u, key, W, vq, delta, P[k0][6])
+                hint[k0] = h
             continue
-        seen[key] = len(P)
-        P.append((z, u, key, W, vq, delta, dict(zip(sts, ws))))
+        seen[key] = of_row[(z, row)] = len(P)
+        P.append((z, u, key, W, vq, delta, wd))
+        hint.append(h)
     n = len(P)
     alive = [True] * n
-    # float selection data per observation class
-    bycls: dict[int, tuple[list, list, list]] = {}
+    # float selection data per observation class, built when a witness is first looked
+    # up there (with the reused results and the search's witnesses, often never)
+    members: dict[int, list] = {}
+    for i, e in enumerate(P):
+        members.setdefault(e[0], []).append(i)
     pos = m.pos
-    for i, (z, u, key, W, vq, delta, wd) in enumerate(P):
-        r = bycls.setdefault(z, ([], [], []))
-        r[0].append(i)
-        sts = key[0::2]
-        f = _floats(key[1::2])
-        r[1].append((pos[list(sts)], f / f.sum()))
-        r[2].append(delta / (W * Q))
-    cls = {z: _ClassPoints(ids, xs, dl, len(m.cls[z])) for z, (ids, xs, dl) in bycls.items()}
-    row_of = {}
-    for z, cp in cls.items():
-        for r, i in enumerate(cp.ids):
-            row_of[int(i)] = (cp, r)
+    cls: dict = {}
+    row_of: dict = {}
+
+    def cls_of(z):
+        cp = cls.get(z, 0)
+        if cp != 0:
+            return cp
+        ids = members.get(z)
+        if not ids:
+            cp = cls[z] = None
+            return cp
+        xs, dl = [], []
+        for i in ids:
+            _, _, key, W, _, delta, _ = P[i]
+            f = _floats(key[1::2])
+            xs.append((pos[list(key[0::2])], f / f.sum()))
+            dl.append(delta / (W * Q))
+        cp = cls[z] = _ClassPoints(ids, xs, dl, len(m.cls[z]))
+        for r, i in enumerate(ids):
+            row_of[i] = (cp, r)
+            if not alive[i]:
+                cp.live[r] = -1.0
+        return cp
+
     pos_cache: dict = {}
     best_cache: dict = {}  # successor key -> (j, lift numerator, lift denominator)
 
@@ -230,7 +292,7 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         if got is not None and (got[0] < 0 or alive[got[0]]):
             return got
         sts = ck[0::2]
-        cp = cls.get(obs[sts[0]])
+        cp = cls_of(obs[sts[0]])
         if cp is None:
             got = best_cache[ck] = (-1, 0, 1)
             return got
@@ -238,39 +300,60 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         if pz is None:
             pz = pos_cache[sts] = pos[list(sts)]
         ws = ck[1::2]
+        bj, bn, bd = -1, 0, 1
+        rr = cp.within(pz)
+        if not len(rr):
+            got = best_cache[ck] = (bj, bn, bd)
+            return got
         xv = np.zeros(cp.inv.shape[1])
         xv[pz] = _floats(ws)
-        lam = (xv * cp.inv + cp.pad).min(axis=1) * cp.live
+        lam = (xv * cp.inv[rr] + cp.pad[rr]).min(axis=1) * cp.live[rr]
         r0 = int(lam.argmax())
         top = lam[r0]
-        bj, bn, bd = -1, 0, 1
         if not top > 0:
             got = best_cache[ck] = (bj, bn, bd)
             return got
-        part = np.flatnonzero(lam >= top * (1 - 1e-9))[:ties] if len(lam) > 1 else (r0,)
+        part = rr[np.flatnonzero(lam >= top * (1 - 1e-9))[:ties]] if len(lam) > 1 else rr[:1]
         cd = dict(zip(sts, ws))
         for r in part:
             j = int(cp.ids[r])
-            wj = P[j][6]
-            num = den = None
-            for s, k in wj.items():
-                x = cd.get(s)
-                if x is None:
-                    num = None
-                    break
-                if num is None or x * den < num * k:
-                    num, den = x, k
-            if num is None:
-                continue
-            ln = num * P[j][5]
-            if ln * bd > bn * den:
-                bj, bn, bd = j, ln, den
+            got = lift(j, cd)
+            if got is not None and got[0] * bd > bn * got[1]:
+                bj, (bn, bd) = j, got
         got = best_cache[ck] = (bj, bn, bd)
         return got
 
+    def lift(j, cd):
+        """(num, den): the exact homogeneous lift λ_j·δ̂_j at the successor with weights
+        cd = {s: w}, or None when supp b_j is not inside it."""
+        num = den = None
+        for s, k in P[j][6].items():
+            x = cd.get(s)
+            if x is None:
+                return None
+            if num is None or x * den < num * k:
+                num, den = x, k
+        return num * P[j][5], den
+
     users: dict[int, set] = {}
     wit: list = [None] * n
-    uses: dict = {}  # (support, action) -> count: compile the update from the third use
+    # (support, action) -> uses, over every check of this model: generating and compiling
+    # one update function costs ~0.36 ms, a call saves ~9 µs over ``_direct`` (RockSample
+    # [5,5]: 17 000 of 25 000 supports × actions are met once in a check), so compile
+    # from the COMPILE_AT-th use only
+    uses: dict = im.__dict__.setdefault("_uses", {})
+    target = problem.target
+    succ_corner: dict = {}  # (s, a) -> Q·D·C(s, a) + L·Σ_{t ∉ T} P(s, a, t)·Q·corner(t)
+
+    def corner_row(s, a):
+        got = succ_corner.get((s, a))
+        if got is None:
+            acc = 0
+            for t, p, _ in im.trans[s][a]:
+                if t not in target:
+                    acc += p * qc[t]
+            got = succ_corner[(s, a)] = Q * D * im.cost[s][a] + Lsc * acc
+        return got
 
     def step(sts, a, key):
         k = (sts, a)
@@ -278,7 +361,7 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         if f is not None:
             return f(key)
         c = uses[k] = uses.get(k, 0) + 1
-        if c >= 3:
+        if c >= COMPILE_AT:
             return im.compiled(sts, a)(key)
         return _direct(im, key, a)
 
@@ -287,32 +370,50 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         lhs = Lsc * D * W * vq
         sts = key[0::2]
         mine = {}
+        hi = hint[i] or {}
         for a in point_actions(problem, win, u):
-            c, live, _ = step(sts, a, key)
-            rhs = Q * D * c
+            # the cost and corner terms first, straight from the point's weights:
+            # Σ_z L·g_z·Σ_s w'_z(s)·Qcorner(s) = L·Σ_{t ∉ T} u(t)·Qcorner(t) with
+            # u(t) = Σ_s w(s)·P(s, a, t); often enough for actions other than the best
+            # one, which then need no successor beliefs. Else witness lifts, most
+            # probable successor first, until it passes
+            rhs = 0
+            for s, w in wd.items():
+                rhs += w * corner_row(s, a)
             if rhs >= lhs:
                 continue
-            # the corner terms first (cheap): often enough for actions other than the
-            # best one; then witness lifts, most probable successor first, until it passes
-            gs = []
-            for g, ck in live:
-                lc = 0
-                for s, w in zip(ck[0::2], ck[1::2]):
-                    lc += w * qc[s]
-                rhs += Lsc * g * lc
-                gs.append((g * sum(ck[1::2]), g, ck))
-            if rhs >= lhs:
-                continue
+            _, live, _ = step(sts, a, key)
+            gs = [(g * sum(ck[1::2]), g, ck) for g, ck in live]
             gs.sort(key=lambda r: -r[0])
+            # witnesses: the search's (the points behind its value; one exact λ each),
+            # else the float-best live point; if that fails, the float-best everywhere
+            rhs0 = rhs
             ok = False
-            for _, g, ck in gs:
-                j, bn, bd = best(ck)
-                if j >= 0:
-                    rhs += (Lsc * g * bn) // bd
-                    mine[(a, obs[ck[0]])] = j
-                    if rhs >= lhs:
-                        ok = True
-                        break
+            for tries in ((True, False) if hi else (False,)):
+                rhs, got = rhs0, {}
+                for _, g, ck in gs:
+                    z2 = obs[ck[0]]
+                    w = None
+                    if tries:
+                        j = hi.get((a, z2))
+                        if j is not None:
+                            j = of_row.get((z2, j))
+                        if j is not None and alive[j]:
+                            lf = lift(j, dict(zip(ck[0::2], ck[1::2])))
+                            if lf is not None:
+                                w = (j, *lf)
+                    if w is None:
+                        w = best(ck)
+                    j, bn, bd = w
+                    if j >= 0:
+                        rhs += (Lsc * g * bn) // bd
+                        got[(a, z2)] = j
+                        if rhs >= lhs:
+                            ok = True
+                            break
+                if ok:
+                    mine.update(got)
+                    break
             if not ok:
                 return False
         wit[i] = mine
@@ -320,7 +421,34 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             users.setdefault(j, set()).add(i)
         return True
 
-    dirty = list(range(n))
+    # the last check on this ``lower`` (same corners): key -> (vq, {(a, z): witness key}).
+    # A point at the same belief with a value not above the one that passed, whose
+    # witnesses are candidates again with values not below theirs then, passes with the
+    # same witnesses: every lift λ_j·δ̂_j only grew (λ_j depends on the beliefs only, δ̂_j
+    # grows with v_j) and the left side did not. It is marked a user of its witnesses, so
+    # it is checked again if one of them is dropped now.
+    memo = getattr(lower, "_checked", None)
+    if memo is None or memo[0] != Q or memo[1] != qc:
+        memo = None
+    dirty = []
+    reused = 0
+    for i in range(n):
+        old = None if memo is None else memo[2].get(P[i][2])
+        if old is not None and P[i][4] <= old[0]:
+            ws = {}
+            for k, kj in old[1].items():
+                j, oj = seen.get(kj), memo[2].get(kj)
+                if j is None or oj is None or P[j][4] < oj[0]:
+                    ws = None
+                    break
+                ws[k] = j
+            if ws is not None:
+                wit[i] = ws
+                for j in set(ws.values()):
+                    users.setdefault(j, set()).add(i)
+                reused += 1
+                continue
+        dirty.append(i)
     rounds = 0
     while dirty:
         rounds += 1
@@ -332,8 +460,9 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                 return None
             if not check(i):
                 alive[i] = False
-                cp, r = row_of[i]
-                cp.live[r] = -1.0
+                got = row_of.get(i)
+                if got is not None:
+                    got[0].live[got[1]] = -1.0
                 dropped.append(i)
         if not dropped:
             break
@@ -346,8 +475,18 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
     points, witness = [], []
     for i in keep:
         z, u, key, W, vq, delta, wd = P[i]
-        points.append(({s: Fraction(w, W) for s, w in wd.items()}, Fraction(vq, Q)))
+        got = prep[3].get(key)
+        if got is None or got[0] != vq:
+            got = prep[3][key] = (vq, ({s: Fraction(w, W) for s, w in wd.items()},
+                                       Fraction(vq, Q)))
+        points.append(got[1])
         witness.append({k: new[j] for k, j in wit[i].items() if alive[j]})
     sub = SubSolution(corners=dict(corners), points=points, witness=witness)
-    sub.stats = {"candidates": n, "kept": len(points), "rounds": rounds}
+    sub.stats = {"candidates": n, "kept": len(points), "rounds": rounds, "reused": reused}
+    try:
+        lower._prep = prep
+        lower._checked = (Q, qc, {P[i][2]: (P[i][4], {k: P[j][2] for k, j in wit[i].items()})
+                                  for i in keep})
+    except AttributeError:  # a read-only stand-in for _Lower: no memo
+        pass
     return sub
