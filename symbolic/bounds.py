@@ -677,6 +677,16 @@ class _Search:
         self.t_hsvi = 0.0  # CPU seconds in HSVI trials / in lower trials (time sharing)
         self.t_low = 0.0
         self.t_sweep = 0.0
+        self.ustored: list[_Belief] = []  # the beliefs nodes were added at (upper sweeps)
+        self.ukeys: set = set()
+        self.upper_trials = 0
+        self.upper_sweeps = 0
+        self.t_up = 0.0  # CPU seconds in upper trials and upper sweeps
+        self.t_usweep = 0.0  # (of which in upper sweeps)
+        self.upper_only = False  # the lower points will not be checked again: upper side only
+        self.explore = 0.1  # per-step probability of an exploring action in upper trials
+        self.rate: dict = {}  # side -> (decayed gain, decayed CPU seconds)
+        self.recent = {"L": 0.0, "U": 0.0}  # decayed CPU seconds per side
 
     def bounds(self) -> tuple[float, float]:
         lo = sum(p * self.L(b) for p, b in self.roots)
@@ -735,27 +745,86 @@ class _Search:
                 n += 1
         return n
 
-    def backup_upper(self, b: _Belief) -> None:
-        cur = self.U(b)
-        best = None
-        for a in self.win.allow[b.u]:
-            c, kids = _succ(self.m, b, a)
+    def best_backups(self, bs: list) -> list:
+        """Return, for each belief b of ``bs``, (q, a, next) minimising the one-step upper
+        backup q = c(b, a) + Σ_z P(z)·U(b^{a,z}) over Allow(supp b), next[z] the best node
+        at b^{a,z} (None when no action has a finite q). All children of all beliefs and
+        actions are valued in one product per observation class (:func:`_batch_best`)."""
+        per_z: dict[int, tuple[list, list]] = {}
+        items = []
+        for bi, b in enumerate(bs):
+            for a in self.win.allow[b.u]:
+                c, kids = _succ(self.m, b, a)
+                rows = []
+                for p, k in kids:
+                    xs, rs = per_z.setdefault(k.z, ([], []))
+                    rows.append((p, k.z, len(xs)))
+                    xs.append(k.x)
+                    rs.append(k.x > 0)
+                items.append((bi, a, c, rows))
+        best_z = {z: _batch_best(self.U, z, np.array(xs), np.array(rs))
+                  for z, (xs, rs) in per_z.items()}
+        out: list = [None] * len(bs)
+        for bi, a, c, rows in items:
             q = c
             nxt = {}
-            for p, k in kids:
-                v, j = self.U.best(k)
-                if j < 0 or not math.isfinite(v):
+            for p, z2, r in rows:
+                j = int(best_z[z2][1][r])
+                if j < 0:
                     q = math.inf
                     break
-                q += p * v
-                nxt[k.z] = j
-            if best is None or q < best[0]:
-                best = (q, a, nxt)
-        if best is None or not math.isfinite(best[0]):
-            return
-        if best[0] < cur - 1e-7 * (1 + abs(cur)):
-            alpha, bad = self.U.alpha_of(b.z, best[1], best[2])
-            self.U.add_node(b.z, best[1], best[2], alpha, bad, b)
+                q += p * float(best_z[z2][0][r])
+                nxt[z2] = j
+            if math.isfinite(q) and (out[bi] is None or q < out[bi][0]):
+                out[bi] = (q, a, nxt)
+        return out
+
+    def uppers(self, bs: list) -> list[float]:
+        """Return [U(b) for b in bs] (one product per observation class)."""
+        per_z: dict[int, list[int]] = {}
+        for i, b in enumerate(bs):
+            per_z.setdefault(b.z, []).append(i)
+        out = [math.inf] * len(bs)
+        for z, ii in per_z.items():
+            X = np.array([bs[i].x for i in ii])
+            v, _ = _batch_best(self.U, z, X, X > 0)
+            for r, i in enumerate(ii):
+                out[i] = float(v[r])
+        return out
+
+    def _add_upper(self, b: _Belief, got, cur: float) -> bool:
+        """Add the node of the backup ``got`` = (q, a, next) at b when it improves U(b)."""
+        if got is None or not got[0] < cur - 1e-7 * (1 + abs(cur)):
+            return False
+        alpha, bad = self.U.alpha_of(b.z, got[1], got[2])
+        self.U.add_node(b.z, got[1], got[2], alpha, bad, b)
+        key = _bkey(b)
+        if key not in self.ukeys:
+            self.ukeys.add(key)
+            self.ustored.append(b)
+        return True
+
+    def backup_upper(self, b: _Belief) -> bool:
+        """Add a node at b for the best one-step backup when it improves U(b)."""
+        return self._add_upper(b, self.best_backups([b])[0], self.U(b))
+
+    def sweep_upper(self, deadline: float | None = None, chunk: int = 128) -> int:
+        """Back up the upper bound once at every belief a node was added at, newest first,
+        in batches of ``chunk`` beliefs (PBVI-style, like :meth:`sweep` for the lower side:
+        a node found deep in one trial improves the nodes of beliefs that lead there).
+        A new node only joins when it lowers U at its belief, so U never rises. Returns
+        the number of nodes added."""
+        n = 0
+        bs = self.ustored
+        for hi in range(len(bs), 0, -chunk):
+            if deadline is not None and time.monotonic() > deadline:
+                break
+            part = bs[max(0, hi - chunk):hi]
+            got = self.best_backups(part)
+            cur = self.uppers(part)
+            for b, g, c in zip(part, got, cur):
+                n += self._add_upper(b, g, c)
+        return n
 
     def _pick(self, a: int, b: _Belief, onpath: set):
         """Return (weighted gap, P(z), child) of the child of (b, a) off the path with the
@@ -857,6 +926,124 @@ class _Search:
         self.lower_trials += 1
         return self.L.rows != rows0
 
+    EXPLORE_TEMP = 0.05  # softmin temperature, relative to U(b), of exploring actions
+
+    def _explore_action(self, b: _Belief, a: int) -> int:
+        """An action other than ``a`` for an exploring step of :meth:`upper_trial`: one
+        whose lower Q is below U(b) (it may be better), drawn with weight
+        exp(−(Q_U(b, a') − U(b)) / (EXPLORE_TEMP·U(b))) (near-best actions by the upper
+        backup first: their children are only valued by nodes made for other beliefs, and
+        backing up the subtree below may make them the best); ``a`` when there is none."""
+        hb = self.U(b)
+        per = [(aa, *_succ(self.m, b, aa)) for aa in self.win.allow[b.u] if aa != a]
+        ks = [k for _, _, kids in per for _, k in kids]
+        lv = self.L.many(ks)
+        uv = self.uppers(ks)
+        opts, r = [], 0
+        for aa, c, kids in per:
+            ql = qu = c
+            for pk, _ in kids:
+                ql += pk * lv[r]
+                qu += pk * uv[r]
+                r += 1
+            if ql < hb - 1e-9 * (1 + abs(hb)):
+                opts.append((qu, aa))
+        if not opts or not math.isfinite(hb):
+            return a
+        temp = max(1e-9, self.EXPLORE_TEMP * abs(hb))
+        ws = [math.exp(-min(50.0, max(0.0, qu - hb) / temp)) if math.isfinite(qu) else 0.0
+              for qu, _ in opts]
+        tot = sum(ws)
+        if tot <= 0:
+            return a
+        x = self.rng.random() * tot
+        for wt, (_, aa) in zip(ws, opts):
+            x -= wt
+            if x < 0:
+                return aa
+        return opts[-1][1]
+
+    def upper_trial(self, b: _Belief, thresh: float, explore: float = 0.0) -> bool:
+        """One trial for the upper bound: the action greedy for the upper backup (the one
+        the controller takes at b after a backup), the next belief sampled by the weighted
+        gap P(z)·(U − L) (an infinite gap: by P(z) among those), down to a path-weighted
+        gap ≤ thresh; then upper backups back up the path. HSVI's trials follow the lower
+        bound's action, so the beliefs the controller itself reaches are not backed up
+        unless the two agree. Returns whether a node was added."""
+        n0 = len(self.U.nodes)
+        path = []
+        onpath = set()
+        w = 1.0
+        for _ in range(self.max_depth):
+            onpath.add(_bkey(b))
+            path.append(b)
+            if w * (self.U(b) - self.L(b)) <= thresh:
+                break
+            got = self.best_backups([b])[0]
+            if got is None:
+                break
+            a = got[1]
+            if explore > 0 and self.rng.random() < explore:
+                a = self._explore_action(b, a)
+            _, kids = _succ(self.m, b, a)
+            cand = [(p * (self.U(k) - self.L(k)), p, k) for p, k in kids
+                    if _bkey(k) not in onpath]
+            cand = [c for c in cand if c[0] > 0]
+            if not cand:
+                break
+            inf = [c for c in cand if not math.isfinite(c[0])]
+            ws = [c[1] for c in inf] if inf else [c[0] for c in cand]
+            pool = inf or cand
+            r = self.rng.random() * sum(ws)
+            pick = pool[-1]
+            for c, wt in zip(pool, ws):
+                r -= wt
+                if r < 0:
+                    pick = c
+                    break
+            w *= pick[1]
+            b = pick[2]
+            if self.deadline is not None and time.monotonic() > self.deadline:
+                break
+        for bb in reversed(path):
+            self.backup_upper(bb)
+        self.upper_trials += 1
+        return len(self.U.nodes) != n0
+
+    SHARE_TAU = 5.0  # CPU seconds: the memory of the time split's rates and shares
+    SHARE_MIN, SHARE_MAX = 1.0, 4.0  # bounds on (lower trials' time) / (HSVI's time)
+    UPPER_WORK = 0.5  # upper trials and sweeps: this times HSVI's time (2 when upper_only)
+
+    def _credit(self, side: str, gain: float, dt: float, share_dt: float | None = None) -> None:
+        """Book ``dt`` CPU seconds and the bound's ``gain`` (≥ 0) to ``side`` ('L'/'U'):
+        the side's rate (decayed by its own time) and the recent time shares (decayed by
+        all time; ``share_dt`` of it counts, default all) drive :meth:`lower_share`."""
+        f = math.exp(-dt / self.SHARE_TAU)
+        g, t = self.rate.get(side, (0.0, 0.0))
+        lo, hi = self.bounds()
+        # one step counts at most a tenth of the gap it leaves: the first drop from the
+        # bottom controller's value (125 → 21 on RockSample[5,5]) would rule for minutes
+        cap = 0.1 * (hi - lo) if math.isfinite(hi - lo) else 1.0
+        self.rate[side] = (g * f + min(cap, max(0.0, gain)), t * f + dt)
+        for k in self.recent:
+            self.recent[k] *= f
+        self.recent[side] += dt if share_dt is None else share_dt
+
+    def lower_share(self) -> float:
+        """The wanted ratio (time of the lower side) / (time of the upper side): the ratio
+        of their recent gains per CPU second, within [SHARE_MIN, SHARE_MAX]. The upper side
+        is HSVI plus upper trials and sweeps, the lower side its sampled trials and sweeps."""
+        def r(side):
+            g, t = self.rate.get(side, (0.0, 0.0))
+            return g / t if t > 0 else math.inf
+        rl, ru = r("L"), r("U")
+        if math.isinf(rl) or math.isinf(ru):
+            return 1.0 if math.isinf(rl) and math.isinf(ru) else (
+                self.SHARE_MAX if math.isinf(rl) else self.SHARE_MIN)
+        tiny = 1e-12
+        return min(self.SHARE_MAX, max(self.SHARE_MIN,
+                                       self.SHARE_MAX * (rl + tiny) / (ru + tiny)))
+
     def run(self, deadline: float, progress=None, t_start: float = 0.0,
             goal: float = 0.5) -> None:
         self.deadline = deadline
@@ -872,32 +1059,61 @@ class _Search:
             c0 = time.process_time()
             changed = self.trial(b, tgt * 0.5 * self.scale)
             self.sample = not changed
-            self.t_hsvi += time.process_time() - c0
+            dt = time.process_time() - c0
+            self.t_hsvi += dt
             lo2, hi2 = self.bounds()
             if (hi2 - lo2) < (hi - lo) - 1e-9 * (1 + abs(hi - lo)):
                 self.scale = min(1.0, self.scale * 2.0)
             else:
                 self.scale = max(1e-3, self.scale * 0.25)
-            # an HSVI trial that added nothing repeats one path whose backups are all
-            # consistent (it would forever), and its gap-driven choices chase the upper
-            # bound. So the lower bound's own sampled trials get four times the CPU time
-            # HSVI has had so far (this lifted the Hallway lower bounds above Storm's at
-            # 50 s; it leaves less time to the upper side on RockSample).
-            while self.t_low < 4.0 * self.t_hsvi and time.monotonic() <= deadline:
+            # the upper side's own work: a trial along the controller's actions, and a
+            # sweep over the upper beliefs with a quarter of the upper side's time
+            du = 0.0
+            work = 2.0 if self.upper_only else self.UPPER_WORK
+            while self.t_up < work * self.t_hsvi and time.monotonic() <= deadline:
+                c0 = time.process_time()
+                self.upper_trial(b, tgt * 0.5 * self.scale, self.explore)
+                if self.t_usweep < 0.5 * self.t_up:
+                    c1 = time.process_time()
+                    self.sweep_upper(deadline)
+                    self.upper_sweeps += 1
+                    self.t_usweep += time.process_time() - c1
+                d = time.process_time() - c0
+                self.t_up += d
+                du += d
+            hi3 = self.bounds()[1]
+            self._credit("U", (hi - hi3) if math.isfinite(hi) else 1.0, dt + du, dt)
+            # the lower bound's sampled trials (HSVI's gap-driven choices chase the upper
+            # bound, and an HSVI trial that added nothing repeats one consistent path): time
+            # split by the recent gains per CPU second of the two sides (lower_share); the
+            # lower side alone used to get four times HSVI's time, which lifted the Hallway
+            # lower bounds above Storm's at 50 s but starved the upper side on RockSample
+            while not self.upper_only and self.recent["L"] < self.lower_share() * self.recent["U"] \
+                    and time.monotonic() <= deadline:
                 r = self.rng.random() * sum(p for p, _ in self.roots)
                 for p, rb in self.roots:
                     r -= p
                     if r < 0:
                         break
+                l0 = self.bounds()[0]
                 c0 = time.process_time()
                 self.lower_trial(rb)
-                self.t_low += time.process_time() - c0
+                c1 = time.process_time()
+                self.t_low += c1 - c0
+                self._credit("L", self.bounds()[0] - l0, c1 - c0)
                 if self.t_sweep < 0.25 * self.t_low:  # a quarter of that for sweeps
-                    c0 = time.process_time()
                     self.sweep(deadline)
-                    self.t_sweep += time.process_time() - c0
+                    self.t_sweep += time.process_time() - c1
                 last = self._progress(progress, last, t_start)
             last = self._progress(progress, last, t_start)
+
+    def cpu_stats(self) -> dict:
+        """CPU seconds per kind of search work, trial counts and the current time split."""
+        return {"hsvi": round(self.t_hsvi, 2), "upper": round(self.t_up, 2),
+                "lower": round(self.t_low, 2), "sweep": round(self.t_sweep, 2),
+                "trials": self.trials, "upper_trials": self.upper_trials,
+                "lower_trials": self.lower_trials, "upper_sweeps": self.upper_sweeps,
+                "share": round(self.lower_share(), 3)}
 
     def _progress(self, progress, last: float, t_start: float) -> float:
         """Report the float bounds when a second has passed since ``last``; return the new
@@ -1787,6 +2003,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                     reason = "time limit"
                     break
                 lower_done = True  # no time for another lower check: improve the upper one
+                search.upper_only = True
             # search in growing chunks, certifying after each (anytime certified bounds).
             # With a time limit: the first chunk is short (a fifth of what is left, so the
             # first check measures the cost of certifying), and a chunk stops once the
@@ -1834,7 +2051,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             else:
                 certify(deadline, deadline, not lower_done)
             if last:
-                lower_done = True
+                lower_done = search.upper_only = True
+            stats["search_cpu"] = search.cpu_stats()
             if search.trials == t0 and (deadline is None or time.monotonic() < sdl):
                 goal *= 0.5  # float target met but the exact one not: tighten
                 if goal < 1e-6:

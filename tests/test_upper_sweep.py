@@ -1,0 +1,187 @@
+"""The upper side of the point-based search: batched upper backups, upper sweeps, upper
+trials, and the adaptive time split (``bounds._Search``).
+
+* ``best_backups`` (one product per observation class) must give the same backup as the
+  one-belief loop over actions and children with ``_Upper.best``.
+* ``sweep_upper`` never raises U at any stored belief or root, every node it adds is its
+  own one-step backup, and repeated sweeps at least halve the largest improvement a one-step
+  backup still offers at a stored belief a hundredfold (they back up every stored belief).
+* upper trials (exploring or not) never raise U at the roots, and the controller with
+  the nodes they add still passes the exact FSC check (independent ``check_fsc``) with a
+  value ≤ the float one; on random small POMDPs the certified upper of an upper-only
+  search stays ≥ the paper's certified lower bound.
+* ``lower_share`` stays within its bounds and follows the sides' recent gains.
+"""
+
+from __future__ import annotations
+
+import math
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+from hypothesis import HealthCheck, assume, given, settings
+
+from surecost import api
+from surecost.symbolic import bounds as B
+from surecost.symbolic.bottom import class_supports, preload_arrays, support_controller
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from test_bounds_core import _win, check_fsc  # noqa: E402
+from test_solve_core import grid, small_pomdps  # noqa: E402
+
+
+def _setup(p, win, seconds=0.0, trials=0):
+    m = B._Model(p, win)
+    fv = B._float_corners(p, B._winning_states(win, p.target))
+    corners, _ = B.exact_corners(p, win, fv)
+    fv = np.array([float(corners.get(s, 0)) for s in range(p.n_states)])
+    upper = B._Upper(m)
+    bottom = B._Bottom(m, win, upper, fv)
+    upper.bottom = bottom
+    for sup in (class_supports(m, win), B._allowed_supports(m, win)):
+        got = None if sup is None else support_controller(m, win, sup, fv, None)
+        if got is not None:
+            preload_arrays(bottom, *got)
+    search = B._Search(p, win, m, B._Lower(m, fv), upper, 0.001, "mult", max_depth=30)
+    for _ in range(trials):
+        for _, b in search.roots:
+            search.trial(b, 1e-3)
+    if seconds:
+        search.run(time.monotonic() + seconds)
+    return m, upper, search
+
+
+def _cert(p, m, upper, search):
+    init = {b.z: upper.best(b)[1] for _, b in search.roots}
+    return B.certify_upper(p, upper.nodes, upper.alpha, init, m, None)
+
+
+def _loop_backup(search, b):
+    """The one-belief reference: min over actions of c + Σ P(z)·U.best(child)."""
+    best = None
+    for a in search.win.allow[b.u]:
+        c, kids = B._succ(search.m, b, a)
+        q = c
+        for p, k in kids:
+            v, j = search.U.best(k)
+            if j < 0 or not math.isfinite(v):
+                q = math.inf
+                break
+            q += p * v
+        if math.isfinite(q) and (best is None or q < best[0]):
+            best = (q, a)
+    return best
+
+
+def test_batched_backups_match_the_loop():
+    p = grid()
+    m, upper, search = _setup(p, _win(p), trials=6)
+    bs = search.ustored + [b for _, b in search.roots]
+    assert len(bs) > 3, "the trials stored no upper beliefs"
+    got = search.best_backups(bs)
+    for b, g in zip(bs, got):
+        ref = _loop_backup(search, b)
+        assert (g is None) == (ref is None)
+        if g is not None:
+            assert abs(g[0] - ref[0]) <= 1e-9 * (1 + abs(ref[0]))
+    assert np.allclose(search.uppers(bs), [upper(b) for b in bs], rtol=1e-12, atol=0)
+
+
+def test_sweep_never_raises_and_reaches_a_fixpoint():
+    p = grid()
+    win = _win(p)
+    m, upper, search = _setup(p, win, trials=4)
+    bs = search.ustored + [b for _, b in search.roots]
+    before = [upper(b) for b in bs]
+
+    def residual():  # the largest improvement a one-step backup offers at a stored belief
+        return max([0.0] + [upper(b) - g[0] for b, g in
+                            zip(search.ustored, search.best_backups(search.ustored)) if g])
+
+    r0 = residual()
+    assert r0 > 1e-3, "nothing to sweep: the test would prove nothing"
+    n0 = len(upper.nodes)
+    added = 0
+    for _ in range(40):
+        k = search.sweep_upper()
+        added += k
+        if not k:
+            break
+    assert added > 0
+    after = [upper(b) for b in bs]
+    assert all(a <= b0 + 1e-12 * (1 + abs(b0)) for a, b0 in zip(after, before))
+    assert sum(after) < sum(before)
+    assert len(upper.nodes) == n0 + added
+    for i in range(n0, len(upper.nodes)):  # a new node is its own one-step backup
+        z, a, nxt = upper.nodes[i]
+        al, bad = upper.alpha[i]
+        al2, bad2 = upper.alpha_of(z, a, nxt)
+        assert (bad == bad2).all() and np.allclose(al, al2, rtol=1e-12, atol=1e-12)
+    assert residual() <= 0.5 * r0  # the sweeps converge (slowly: self-loops) to a fixpoint
+    fsc = _cert(p, m, upper, search)
+    assert fsc is not None
+    hi = check_fsc(p, fsc)
+    assert float(hi) <= sum(q * upper(b) for q, b in search.roots) * (1 + 1e-6) + 1e-6
+
+
+def test_upper_trials_keep_the_controller_certified():
+    p = grid()
+    m, upper, search = _setup(p, _win(p), trials=1)
+    root = sum(q * upper(b) for q, b in search.roots)
+    n0 = len(upper.nodes)
+    for explore in (0.0, 0.5, 1.0):
+        for _ in range(10):
+            for _, b in search.roots:
+                search.upper_trial(b, 1e-4, explore)
+            now = sum(q * upper(b) for q, b in search.roots)
+            assert now <= root + 1e-12 * (1 + abs(root))
+            root = now
+    assert len(upper.nodes) > n0 and search.upper_trials == 30 * len(search.roots)
+    fsc = _cert(p, m, upper, search)
+    assert fsc is not None
+    assert float(check_fsc(p, fsc)) <= root * (1 + 1e-6) + 1e-6
+
+
+def test_lower_share_follows_the_gains():
+    p = grid()
+    _, _, search = _setup(p, _win(p))
+    lo, hi = search.bounds()
+    gap = hi - lo
+    assert gap > 0
+    assert search.lower_share() == 1.0  # no measurement on either side
+    search._credit("U", 0.0, 1.0, 1.0)
+    assert search.lower_share() == search.SHARE_MAX  # the lower side not measured yet
+    search._credit("L", 1e-4 * gap, 1.0)
+    assert search.lower_share() == search.SHARE_MAX  # upper side: no gain
+    search._credit("U", 10.0 * gap, 0.01, 0.01)  # counted as a tenth of the gap
+    assert search.lower_share() == search.SHARE_MIN  # upper side: much faster now
+    for _ in range(200):  # its gain is forgotten as the upper side keeps failing
+        search._credit("U", 0.0, 1.0, 1.0)
+    assert search.lower_share() == search.SHARE_MAX
+    assert SHARE_BETWEEN(search)
+    assert search.recent["L"] < 1e-6 < search.recent["U"]
+
+
+def SHARE_BETWEEN(search):
+    return search.SHARE_MIN <= search.lower_share() <= search.SHARE_MAX
+
+
+@settings(max_examples=15, deadline=None,
+          suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(small_pomdps())
+def test_random_upper_only_search_stays_sound(problem):
+    win = _win(problem)
+    assume(win.almost_sure)
+    m, upper, search = _setup(problem, win)
+    search.upper_only = True
+    search.run(time.monotonic() + 0.2)
+    search.sweep_upper()
+    assert search.lower_trials == 0
+    if len(search.roots) and all(upper.best(b)[1] >= 0 for _, b in search.roots):
+        fsc = _cert(problem, m, upper, search)
+        if fsc is not None:
+            hi = check_fsc(problem, fsc)
+            paper = api.solve(problem, epsilon=0, max_k=5)
+            assert paper.lower <= hi
