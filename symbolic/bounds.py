@@ -1027,22 +1027,34 @@ class _Search:
         self.rate[side] = (g * f + min(cap, max(0.0, gain)), t * f + dt)
         for k in self.recent:
             self.recent[k] *= f
-        self.recent[side] += dt if share_dt is None else share_dt
+        if side in self.recent:
+            self.recent[side] += dt if share_dt is None else share_dt
 
     def lower_share(self) -> float:
         """The wanted ratio (time of the lower side) / (time of the upper side): the ratio
         of their recent gains per CPU second, within [SHARE_MIN, SHARE_MAX]. The upper side
         is HSVI plus upper trials and sweeps, the lower side its sampled trials and sweeps."""
-        def r(side):
-            g, t = self.rate.get(side, (0.0, 0.0))
-            return g / t if t > 0 else math.inf
-        rl, ru = r("L"), r("U")
+        rl, ru = self._rate("L"), self._rate("U")
         if math.isinf(rl) or math.isinf(ru):
             return 1.0 if math.isinf(rl) and math.isinf(ru) else (
                 self.SHARE_MAX if math.isinf(rl) else self.SHARE_MIN)
         tiny = 1e-12
         return min(self.SHARE_MAX, max(self.SHARE_MIN,
                                        self.SHARE_MAX * (rl + tiny) / (ru + tiny)))
+
+    def _rate(self, side: str) -> float:
+        g, t = self.rate.get(side, (0.0, 0.0))
+        return g / t if t > 0 else math.inf
+
+    def upper_work_share(self) -> float:
+        """The factor (in [0.1, 1]) on UPPER_WORK: the recent gain per CPU second of the
+        upper trials and sweeps over the lower trials' (1 until both are measured): once
+        the controller is at a local optimum they give their time back to the lower side
+        (on the Hallways the lower side must keep its time to pass Storm's bounds)."""
+        rw, rl = self._rate("W"), self._rate("L")
+        if math.isinf(rw) or math.isinf(rl) or rl <= 0:
+            return 1.0
+        return min(1.0, max(0.1, rw / rl))
 
     def run(self, deadline: float, progress=None, t_start: float = 0.0,
             goal: float = 0.5) -> None:
@@ -1069,7 +1081,7 @@ class _Search:
             # the upper side's own work: a trial along the controller's actions, and a
             # sweep over the upper beliefs with a quarter of the upper side's time
             du = 0.0
-            work = 2.0 if self.upper_only else self.UPPER_WORK
+            work = 2.0 if self.upper_only else self.UPPER_WORK * self.upper_work_share()
             while self.t_up < work * self.t_hsvi and time.monotonic() <= deadline:
                 c0 = time.process_time()
                 self.upper_trial(b, tgt * 0.5 * self.scale, self.explore)
@@ -1083,6 +1095,8 @@ class _Search:
                 du += d
             hi3 = self.bounds()[1]
             self._credit("U", (hi - hi3) if math.isfinite(hi) else 1.0, dt + du, dt)
+            if du > 0:
+                self._credit("W", (hi2 - hi3) if math.isfinite(hi2) else 1.0, du, 0.0)
             # the lower bound's sampled trials (HSVI's gap-driven choices chase the upper
             # bound, and an HSVI trial that added nothing repeats one consistent path): time
             # split by the recent gains per CPU second of the two sides (lower_share); the
@@ -1113,7 +1127,8 @@ class _Search:
                 "lower": round(self.t_low, 2), "sweep": round(self.t_sweep, 2),
                 "trials": self.trials, "upper_trials": self.upper_trials,
                 "lower_trials": self.lower_trials, "upper_sweeps": self.upper_sweeps,
-                "share": round(self.lower_share(), 3)}
+                "share": round(self.lower_share(), 3),
+                "work": round(self.upper_work_share(), 3)}
 
     def _progress(self, progress, last: float, t_start: float) -> float:
         """Report the float bounds when a second has passed since ``last``; return the new

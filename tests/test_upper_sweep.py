@@ -10,7 +10,8 @@ trials, and the adaptive time split (``bounds._Search``).
   the nodes they add still passes the exact FSC check (independent ``check_fsc``) with a
   value ≤ the float one; on random small POMDPs the certified upper of an upper-only
   search stays ≥ the paper's certified lower bound.
-* ``lower_share`` stays within its bounds and follows the sides' recent gains.
+* ``lower_share`` and ``upper_work_share`` stay within their bounds and follow the sides'
+  recent gains.
 """
 
 from __future__ import annotations
@@ -161,6 +162,11 @@ def test_lower_share_follows_the_gains():
         search._credit("U", 0.0, 1.0, 1.0)
     assert search.lower_share() == search.SHARE_MAX
     assert SHARE_BETWEEN(search)
+    assert search.upper_work_share() == 1.0  # upper trials and sweeps not measured yet
+    search._credit("W", 0.0, 1.0, 0.0)
+    assert search.upper_work_share() == 0.1  # they gained nothing: a tenth of their time
+    search._credit("W", 10.0 * gap, 0.01, 0.0)
+    assert search.upper_work_share() == 1.0
     assert search.recent["L"] < 1e-6 < search.recent["U"]
 
 
