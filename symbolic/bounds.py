@@ -686,7 +686,6 @@ class _Search:
         self.upper_only = False  # the lower points will not be checked again: upper side only
         self.explore = 0.1  # per-step probability of an exploring action in upper trials
         self.rate: dict = {}  # side -> (decayed gain, decayed CPU seconds)
-        self.recent = {"L": 0.0, "U": 0.0}  # decayed CPU seconds per side
 
     def bounds(self) -> tuple[float, float]:
         lo = sum(p * self.L(b) for p, b in self.roots)
@@ -1010,51 +1009,37 @@ class _Search:
         self.upper_trials += 1
         return len(self.U.nodes) != n0
 
-    SHARE_TAU = 5.0  # CPU seconds: the memory of the time split's rates and shares
-    SHARE_MIN, SHARE_MAX = 1.0, 4.0  # bounds on (lower trials' time) / (HSVI's time)
-    UPPER_WORK = 0.5  # upper trials and sweeps: this times HSVI's time (2 when upper_only)
+    RATE_TAU = 5.0  # CPU seconds: the memory of the sides' gain rates
+    LOWER_SHARE = 4.0  # lower trials: this times HSVI's CPU time
+    UPPER_WORK = 0.5  # upper trials and sweeps: at most this times HSVI's time (2 when upper_only)
 
-    def _credit(self, side: str, gain: float, dt: float, share_dt: float | None = None) -> None:
-        """Book ``dt`` CPU seconds and the bound's ``gain`` (≥ 0) to ``side`` ('L'/'U'):
-        the side's rate (decayed by its own time) and the recent time shares (decayed by
-        all time; ``share_dt`` of it counts, default all) drive :meth:`lower_share`."""
-        f = math.exp(-dt / self.SHARE_TAU)
+    def _credit(self, side: str, gain: float, dt: float) -> None:
+        """Book ``dt`` CPU seconds and the bound's ``gain`` (≥ 0) to ``side`` ('L' lower
+        trials, 'W' upper trials and sweeps): the side's rate, decayed by its own time, for
+        :meth:`upper_work_share`."""
+        f = math.exp(-dt / self.RATE_TAU)
         g, t = self.rate.get(side, (0.0, 0.0))
         lo, hi = self.bounds()
         # one step counts at most a tenth of the gap it leaves: the first drop from the
         # bottom controller's value (125 → 21 on RockSample[5,5]) would rule for minutes
         cap = 0.1 * (hi - lo) if math.isfinite(hi - lo) else 1.0
         self.rate[side] = (g * f + min(cap, max(0.0, gain)), t * f + dt)
-        for k in self.recent:
-            self.recent[k] *= f
-        if side in self.recent:
-            self.recent[side] += dt if share_dt is None else share_dt
-
-    def lower_share(self) -> float:
-        """The wanted ratio (time of the lower side) / (time of the upper side): the ratio
-        of their recent gains per CPU second, within [SHARE_MIN, SHARE_MAX]. The upper side
-        is HSVI plus upper trials and sweeps, the lower side its sampled trials and sweeps."""
-        rl, ru = self._rate("L"), self._rate("U")
-        if math.isinf(rl) or math.isinf(ru):
-            return 1.0 if math.isinf(rl) and math.isinf(ru) else (
-                self.SHARE_MAX if math.isinf(rl) else self.SHARE_MIN)
-        tiny = 1e-12
-        return min(self.SHARE_MAX, max(self.SHARE_MIN,
-                                       self.SHARE_MAX * (rl + tiny) / (ru + tiny)))
 
     def _rate(self, side: str) -> float:
         g, t = self.rate.get(side, (0.0, 0.0))
         return g / t if t > 0 else math.inf
 
     def upper_work_share(self) -> float:
-        """The factor (in [0.1, 1]) on UPPER_WORK: the recent gain per CPU second of the
-        upper trials and sweeps over the lower trials' (1 until both are measured): once
+        """The factor (in [0.1, 1]) on UPPER_WORK: the square of half the ratio of the
+        recent gains per CPU second of the upper trials and sweeps and of the lower trials
+        (1 until both are measured; all only at twice the lower's rate, squared: on the
+        noisy Hallway both gain about alike, and the lower bound needs the time): once
         the controller is at a local optimum they give their time back to the lower side
         (on the Hallways the lower side must keep its time to pass Storm's bounds)."""
         rw, rl = self._rate("W"), self._rate("L")
         if math.isinf(rw) or math.isinf(rl) or rl <= 0:
             return 1.0
-        return min(1.0, max(0.1, rw / rl))
+        return min(1.0, max(0.1, (0.5 * rw / rl) ** 2))
 
     def run(self, deadline: float, progress=None, t_start: float = 0.0,
             goal: float = 0.5) -> None:
@@ -1078,8 +1063,9 @@ class _Search:
                 self.scale = min(1.0, self.scale * 2.0)
             else:
                 self.scale = max(1e-3, self.scale * 0.25)
-            # the upper side's own work: a trial along the controller's actions, and a
-            # sweep over the upper beliefs with a quarter of the upper side's time
+            # the upper side's own work (up to half of HSVI's time, by its recent gains:
+            # upper_work_share): trials along the controller's actions, and sweeps over the
+            # upper beliefs with half of that time; all of it once upper_only
             du = 0.0
             work = 2.0 if self.upper_only else self.UPPER_WORK * self.upper_work_share()
             while self.t_up < work * self.t_hsvi and time.monotonic() <= deadline:
@@ -1093,16 +1079,15 @@ class _Search:
                 d = time.process_time() - c0
                 self.t_up += d
                 du += d
-            hi3 = self.bounds()[1]
-            self._credit("U", (hi - hi3) if math.isfinite(hi) else 1.0, dt + du, dt)
             if du > 0:
-                self._credit("W", (hi2 - hi3) if math.isfinite(hi2) else 1.0, du, 0.0)
+                hi3 = self.bounds()[1]
+                self._credit("W", (hi2 - hi3) if math.isfinite(hi2) else 1.0, du)
             # the lower bound's sampled trials (HSVI's gap-driven choices chase the upper
-            # bound, and an HSVI trial that added nothing repeats one consistent path): time
-            # split by the recent gains per CPU second of the two sides (lower_share); the
-            # lower side alone used to get four times HSVI's time, which lifted the Hallway
-            # lower bounds above Storm's at 50 s but starved the upper side on RockSample
-            while not self.upper_only and self.recent["L"] < self.lower_share() * self.recent["U"] \
+            # bound, and an HSVI trial that added nothing repeats one consistent path) get
+            # four times the CPU time HSVI has had so far (this lifted the Hallway lower
+            # bounds above Storm's at 50 s; a split by the two sides' recent gains gave the
+            # noisy Hallway's lower bound about 3x, and 0.1 less at 50 s)
+            while not self.upper_only and self.t_low < self.LOWER_SHARE * self.t_hsvi \
                     and time.monotonic() <= deadline:
                 r = self.rng.random() * sum(p for p, _ in self.roots)
                 for p, rb in self.roots:
@@ -1127,7 +1112,6 @@ class _Search:
                 "lower": round(self.t_low, 2), "sweep": round(self.t_sweep, 2),
                 "trials": self.trials, "upper_trials": self.upper_trials,
                 "lower_trials": self.lower_trials, "upper_sweeps": self.upper_sweeps,
-                "share": round(self.lower_share(), 3),
                 "work": round(self.upper_work_share(), 3)}
 
     def _progress(self, progress, last: float, t_start: float) -> float:
@@ -2050,6 +2034,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                     break
                 if now2 >= sdl or now2 < step:  # chunk over, or the float goal is met
                     break
+                if deadline is not None and lower_done and now2 + est_upper() + 0.5 > deadline:
+                    break  # the nodes added since sdl was set make the upper check longer
             # policy iteration on the search nodes: half the chunk's time, and at most
             # half of what is left once the certification is paid for
             t1 = time.monotonic()

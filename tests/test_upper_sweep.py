@@ -10,8 +10,8 @@ trials, and the adaptive time split (``bounds._Search``).
   the nodes they add still passes the exact FSC check (independent ``check_fsc``) with a
   value ≤ the float one; on random small POMDPs the certified upper of an upper-only
   search stays ≥ the paper's certified lower bound.
-* ``lower_share`` and ``upper_work_share`` stay within their bounds and follow the sides'
-  recent gains.
+* ``upper_work_share`` stays within its bounds and follows the recent gains of the
+  upper trials and sweeps against the lower trials'.
 """
 
 from __future__ import annotations
@@ -145,33 +145,22 @@ def test_upper_trials_keep_the_controller_certified():
     assert float(check_fsc(p, fsc)) <= root * (1 + 1e-6) + 1e-6
 
 
-def test_lower_share_follows_the_gains():
+def test_upper_work_share_follows_the_gains():
     p = grid()
     _, _, search = _setup(p, _win(p))
     lo, hi = search.bounds()
     gap = hi - lo
     assert gap > 0
-    assert search.lower_share() == 1.0  # no measurement on either side
-    search._credit("U", 0.0, 1.0, 1.0)
-    assert search.lower_share() == search.SHARE_MAX  # the lower side not measured yet
+    assert search.upper_work_share() == 1.0  # nothing measured yet
     search._credit("L", 1e-4 * gap, 1.0)
-    assert search.lower_share() == search.SHARE_MAX  # upper side: no gain
-    search._credit("U", 10.0 * gap, 0.01, 0.01)  # counted as a tenth of the gap
-    assert search.lower_share() == search.SHARE_MIN  # upper side: much faster now
-    for _ in range(200):  # its gain is forgotten as the upper side keeps failing
-        search._credit("U", 0.0, 1.0, 1.0)
-    assert search.lower_share() == search.SHARE_MAX
-    assert SHARE_BETWEEN(search)
     assert search.upper_work_share() == 1.0  # upper trials and sweeps not measured yet
-    search._credit("W", 0.0, 1.0, 0.0)
+    search._credit("W", 0.0, 1.0)
     assert search.upper_work_share() == 0.1  # they gained nothing: a tenth of their time
-    search._credit("W", 10.0 * gap, 0.01, 0.0)
+    search._credit("W", 10.0 * gap, 0.01)  # counted as a tenth of the gap
     assert search.upper_work_share() == 1.0
-    assert search.recent["L"] < 1e-6 < search.recent["U"]
-
-
-def SHARE_BETWEEN(search):
-    return search.SHARE_MIN <= search.lower_share() <= search.SHARE_MAX
+    for _ in range(200):  # their gain is forgotten as they keep failing
+        search._credit("W", 0.0, 1.0)
+    assert search.upper_work_share() == 0.1
 
 
 @settings(max_examples=15, deadline=None,
