@@ -23,7 +23,9 @@ from test_bounds_core import _win, check_fsc  # noqa: E402
 from test_solve_core import grid  # noqa: E402
 
 
-def _setup(p, win, seconds=1.0):
+def _setup(p, win, seconds=1.0, trials=0, **search_options):
+    """The search state of ``bounds()`` after stage 1 (class + support controllers), then
+    ``trials`` HSVI trials from each root and ``seconds`` of ``_Search.run``."""
     m = B._Model(p, win)
     fv = B._float_corners(p, B._winning_states(win, p.target))
     corners, _ = B.exact_corners(p, win, fv)
@@ -35,8 +37,12 @@ def _setup(p, win, seconds=1.0):
         got = None if sup is None else support_controller(m, win, sup, fv, None)
         if got is not None:
             preload_arrays(bottom, *got)
-    search = B._Search(p, win, m, B._Lower(m, fv), upper, 0.001, "mult")
-    search.run(time.monotonic() + seconds)
+    search = B._Search(p, win, m, B._Lower(m, fv), upper, 0.001, "mult", **search_options)
+    for _ in range(trials):
+        for _, b in search.roots:
+            search.trial(b, 1e-3)
+    if seconds:
+        search.run(time.monotonic() + seconds)
     return m, upper, search
 
 

@@ -26,32 +26,15 @@ from hypothesis import HealthCheck, assume, given, settings
 
 from surecost import api
 from surecost.symbolic import bounds as B
-from surecost.symbolic.bottom import class_supports, preload_arrays, support_controller
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from test_bounds_core import _win, check_fsc  # noqa: E402
+from test_improve_fsc import _setup as _search_setup  # noqa: E402
 from test_solve_core import grid, small_pomdps  # noqa: E402
 
 
 def _setup(p, win, seconds=0.0, trials=0):
-    m = B._Model(p, win)
-    fv = B._float_corners(p, B._winning_states(win, p.target))
-    corners, _ = B.exact_corners(p, win, fv)
-    fv = np.array([float(corners.get(s, 0)) for s in range(p.n_states)])
-    upper = B._Upper(m)
-    bottom = B._Bottom(m, win, upper, fv)
-    upper.bottom = bottom
-    for sup in (class_supports(m, win), B._allowed_supports(m, win)):
-        got = None if sup is None else support_controller(m, win, sup, fv, None)
-        if got is not None:
-            preload_arrays(bottom, *got)
-    search = B._Search(p, win, m, B._Lower(m, fv), upper, 0.001, "mult", max_depth=30)
-    for _ in range(trials):
-        for _, b in search.roots:
-            search.trial(b, 1e-3)
-    if seconds:
-        search.run(time.monotonic() + seconds)
-    return m, upper, search
+    return _search_setup(p, win, seconds, trials, max_depth=30)
 
 
 def _cert(p, m, upper, search):
