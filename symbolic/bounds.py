@@ -26,7 +26,17 @@ Three stages, the first two in floats (numpy), the last one exact:
    bound (optimistic), observation by the largest weighted gap P(z)·(U − L), down to the
    belief whose path-weighted gap w·(U − L) (w = probability of the chosen observations)
    is below the threshold; a trial that changes nothing lowers the threshold for the
-   next one. Until the gap at b0 meets ε or the time runs out.
+   next one (and makes the next one sample its observations). Until the gap at b0 meets ε
+   or the time runs out. Between HSVI trials, measured in CPU time (``_Search.run``):
+   *upper trials* (the controller's own best backup as action, ε-exploration among the
+   actions whose lower Q is below U; observations sampled by P(z)·(U − L)) and *upper
+   sweeps* (batched re-backups of every belief a node was added at; a node is added only
+   where it lowers U) get up to half of HSVI's time, scaled by their recent gain per CPU
+   second against the lower side's; *lower trials* (RTDP-Bel: Q_L-greedy action, sampled
+   observation) get four times HSVI's time, a quarter of it for lower sweeps (every point
+   backed up again, resuming where the last sweep stopped). Points are stored at pruned
+   beliefs (``_prune``), raised in place, and a query only evaluates the points whose
+   support lies inside the belief's (the others have λ = 0).
 3. **Exact certification.** Upper: the controller's product chain on the reachable
    (node, state) pairs; the float values rounded up to dyadic rationals must satisfy
    x(n, s) ≥ c(s, a_n) + Σ_t δ(s, a_n, t)·x(next_n[O(t)], t) exactly (vectorised over
@@ -49,8 +59,9 @@ the last check, so every check's time is measured; the first search chunk is sho
 fifth of what is left, or less when a guess of 20 ms a point says its check would pass
 the deadline), later chunks stop when the predicted cost of certifying their changes (the
 last check's seconds per change, ×2) would pass the deadline. After the last lower check
-the remaining time goes
-to the search for the upper bound, whose check is cheap and is made alone. Every check
+the remaining time goes to the upper side alone (``upper_only``: no lower trials, upper
+work twice HSVI's time), until the predicted check of the grown controller would pass the
+deadline; that check is made alone. Every check
 gets the deadline itself, so the solve returns within about a second of the limit.
 
 When the reachable belief MDP under Allow is finite (cheese maze, F(n)), the paper's exact
