@@ -173,6 +173,7 @@ class _Model:
         self._blocks: dict = {}
         self._sp = sp
         self._upd: dict = {}
+        self._supports: dict = {}  # interned supports (:meth:`support`)
 
     def blocks(self, z: int, a: int):
         """Return (cost vector, {z': (M, M^T, Mbool)}) for class z under a (non-target z')."""
@@ -239,6 +240,40 @@ class _Model:
             got = self._upd[key] = {z: frozenset(v) for z, v in post.items()}
         return got
 
+    # The successor caches (``_Belief.succ``) hold every belief met, with a dense vector
+    # over its class: a 10-minute RockSample[7,8] search grew by 45 MB/s and was killed at
+    # 14 GB. Past this many bytes the oldest half of the caches is dropped (a belief's
+    # successors are recomputed when asked for again; caches are pure functions of b).
+    SUCC_CACHE_BYTES = 1_000_000_000
+
+    def note_cached(self, b, kids) -> None:
+        """Record that b's successor cache starts now (its first action's ``kids``), and
+        evict the oldest half of the caches once their estimated size passes the budget."""
+        q = self.__dict__.setdefault("_cached", [])
+        size = 200 + sum(k.x.nbytes + k.idx.nbytes + 300 for _, k in kids)
+        q.append(b)
+        self.cache_bytes = getattr(self, "cache_bytes", 0) + size * max(1, len(self.enabled[b.z]))
+        if self.cache_bytes > self.SUCC_CACHE_BYTES:
+            half = len(q) // 2
+            for old in q[:half]:
+                old.succ = {}
+            del q[:half]
+            self.cache_bytes //= 2
+            self._supports = {}  # the intern table too (noisy Hallway: 85 000 supports at 80 s)
+            self.evictions = getattr(self, "evictions", 0) + 1
+
+    def support(self, z: int, idx: np.ndarray) -> tuple[frozenset, np.ndarray]:
+        """Return the interned (support, local index array) of class z's entries ``idx``.
+
+        Beliefs share few supports, and a frozenset of 256 states takes about 10 KB (more
+        than the belief's vector): one copy of each, shared by every belief on it (the
+        index arrays are never written to)."""
+        key = (z, idx.tobytes())
+        got = self._supports.get(key)
+        if got is None:
+            got = self._supports[key] = (frozenset(self.cls[z][idx].tolist()), idx)
+        return got
+
     def local(self, z: int, u: frozenset) -> np.ndarray:
         return np.array(sorted(int(self.pos[s]) for s in u), dtype=np.int64)
 
@@ -282,7 +317,8 @@ def _prune(m: "_Model", b: _Belief, mass: float = PRUNE_MASS) -> _Belief:
     x = np.zeros(len(b.x))
     x[keep] = b.x[keep] / b.x[keep].sum()
     st = m.cls[b.z]
-    nb = _Belief(b.z, frozenset(int(s) for s in st[keep]), x, keep)
+    u, keep = m.support(b.z, keep)
+    nb = _Belief(b.z, u, x, keep)
     nb.pr = nb
     b.pr = nb
     return nb
@@ -315,8 +351,10 @@ def _succ(m: _Model, b: _Belief, a: int):
             pz = float(vals.sum())
             x = np.zeros(hi - lo)
             x[idx] = vals / pz
-            u2 = frozenset(m.cls[z2][idx].tolist())
+            u2, idx = m.support(z2, idx)
             kids.append((pz, _Belief(z2, u2, x, idx)))
+    if not b.succ:
+        m.note_cached(b, kids)
     got = b.succ[a] = (c, kids)
     return got
 

@@ -17,6 +17,7 @@ from hypothesis import strategies as hst
 
 from surecost import api
 from surecost.grammar.loader import load_model
+from surecost.symbolic import bounds as B
 from surecost.symbolic.bounds import bounds
 from surecost.symbolic.chain import sound_win
 from surecost.symbolic.explicit_win import solve_win
@@ -311,3 +312,23 @@ def test_inflated_points_are_dropped_and_the_rest_still_checks():
     check_witnesses(p, win, sub)
     lo = check_subsolution(p, win, sub)
     assert lo <= F(44, 10)  # still below the optimum's upper bound
+
+
+def test_successor_caches_evicted_under_a_tiny_budget_keep_the_bounds_sound(monkeypatch):
+    """With a 20 kB budget the search drops its successor caches (and the support intern
+    table) again and again; the bounds stay certified around the cheese maze's 23/5."""
+    monkeypatch.setattr(B._Model, "SUCC_CACHE_BYTES", 20_000)
+    seen = []
+    real = B._Model.note_cached
+
+    def spy(self, b, kids):
+        real(self, b, kids)
+        seen.append(getattr(self, "evictions", 0))
+
+    monkeypatch.setattr(B._Model, "note_cached", spy)
+    model = load_model(MODELS / "cheese_small.prism", None)
+    p = api.problem_of(model, 'R{"unit"}min=? [F "goal"]')
+    r = bounds(p, _win(p), F(1, 1000), "mult", time_limit=3, closure=False)
+    assert seen and seen[-1] >= 3
+    assert r.lower <= F(23, 5) <= r.upper < F(23, 5) * F(11, 10)
+    assert check_fsc(p, r.fsc) == r.upper
