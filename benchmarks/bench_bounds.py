@@ -131,31 +131,37 @@ finite-state controller on its product chain; both re-checked exactly before bei
 Gap = (upper − lower)/lower. Wall time excludes parsing; CPU includes it."""
 
 
-NOTES = """Notes (rows measured at 3dc3a39, 2026-12-13; each row one run; the long rows with
-`--limit 300`, i.e. 5 of the issue's 10 minutes, because ten-minute runs of all six did not fit
-the session).
+NOTES = """Notes (2026-12-13; each row one run; two benchmark jobs side by side on the 2 cores,
+plus a third, shorter job during part of the Hallway2 row). Rows measured at 28d075e, except
+RockSample[7,8]: at 28d075e its 10-minute run was killed by the kernel at 14 GB (the search's
+successor caches, with a 10 KB frozenset per belief); it was re-run at 682979d, which interns
+supports and caps those caches at 1 GB (the other rows' memory was then up to 10 GB, under
+the machine's 24 GB).
 - Fig. 3, the cheese maze and F(3) have a finite reachable belief MDP: the paper's exact
   closure gives the values, which pass the sub-solution check, so lower = upper exactly
   (F(3): 3·2^30 − 2). F(3)'s time is almost all in `iteration.solve_closed`'s float value
   iteration that seeds its policy iteration (values near 3·10^9 converge slowly), not in
   the bounds code.
-- Grid 4×3 (unit): certified gap 0.52 % in 1.4 s CPU (was 1.02 % in 26 s: lower-only
-  sampled trials and the batched sawtooth). The paper's Algorithm 1 stalls at [3.26, 9.22]
-  after 40 s; Storm: lower 3.80, no upper bound.
+- Grid 4×3 (unit): certified gap below 2 % within seconds (the search goes on to half of ε
+  before stopping). The paper's Algorithm 1 stalls at [3.26, 9.22] after 40 s; Storm:
+  lower 3.80, no upper bound.
 - Noisy Hallway / Hallway2 (the file's start, goal absorbing, cost 1 per step including the
-  initial step): the upper bound now comes from the belief-anchor controller
-  (`bottom.anchor_controller`: point anchors = a most-likely-state controller plus beliefs
-  met from the roots, QMDP actions, nearest-anchor transitions, improvement rounds),
-  certified on its product chain: Hallway 16.8, Hallway2 268.9 (was 697 and 1102 at 150 s).
-  These rows use the file's start distribution; with the uniform non-goal start of
-  `large-bounds` Hallway2 gets ≈ 105 (300 s: [17.47, 104.88]). The gaps are 23 % and
-  ~1400 %: the 10 % target is not met on them.
-- RockSample: [4,4] meets 10 % in seconds. [5,5], [5,7], [7,8] do not within 5 min; their
-  upper bounds barely move after the first minute (the class/support controllers plus
-  search nodes), and lower-only trials now take 4/5 of the search time (which lifted the
-  Hallway lower bounds above Storm's at 50 s, see `large-bounds`), so the upper side gets
-  less. Every row's certificate is written and checked in the `check-rows` section.
-- Wall-clock times were taken with other CPU jobs on the 2 cores: compare CPU s."""
+  initial step). Upper bounds: the belief-anchor controller (`bottom.anchor_controller`,
+  anchors from simulated plays from the roots, most-likely-state actions, nearest-anchor
+  transitions, up to 40 improvement rounds), then the search's nodes, certified on their
+  product chain. Hallway2's upper bound went 268.9 (5 min, previous version) → 31.15: the
+  QMDP actions of the previous anchors loop on Hallway2 (Monte-Carlo mean cost 2836 against
+  44.7 for most-likely-state actions). Hallway is at 11.3 %, Hallway2 at 67 %: the 10 %
+  target is not met on either.
+- RockSample: [4,4] meets 10 % in seconds; within the 10 minutes [5,5] reaches 12.6 %, [5,7]
+  23 % and [7,8] 33 % (at 5 min, previous version: 26.5 %, 50.7 %, 57.3 %). On [5,5] the
+  upper bound (19.13) stops moving after about 30 s: upper trials, upper sweeps and
+  exploration leave the controller at a local optimum of its own backups, while the lower
+  bound keeps rising (15.83 at 90 s, 17.00 at 600 s; the sawtooth over 32-state beliefs
+  lifts slowly). Which side is far from the optimum is not known; the steady lower climb
+  suggests the lower.
+- Every row's certificate is written and checked in the `check-rows` section.
+- CPU s includes parsing; wall s does not."""
 
 
 def main(argv=None) -> int:
