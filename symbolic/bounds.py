@@ -316,7 +316,6 @@ def _prune(m: "_Model", b: _Belief, mass: float = PRUNE_MASS) -> _Belief:
     keep = np.sort(b.idx[order[k:]])
     x = np.zeros(len(b.x))
     x[keep] = b.x[keep] / b.x[keep].sum()
-    st = m.cls[b.z]
     u, keep = m.support(b.z, keep)
     nb = _Belief(b.z, u, x, keep)
     nb.pr = nb
