@@ -142,8 +142,8 @@ the machine's 24 GB).
   (F(3): 3·2^30 − 2). F(3)'s time is almost all in `iteration.solve_closed`'s float value
   iteration that seeds its policy iteration (values near 3·10^9 converge slowly), not in
   the bounds code.
-- Grid 4×3 (unit): certified gap below 2 % within seconds (the search goes on to half of ε
-  before stopping). The paper's Algorithm 1 stalls at [3.26, 9.22] after 40 s; Storm:
+- Grid 4×3 (unit): certified gap 0.28 % in 5.3 s CPU (ε = 2 %; the search stops once the
+  gap is below ε/2, so it goes on past 2 %). The paper's Algorithm 1 stalls at [3.26, 9.22] after 40 s; Storm:
   lower 3.80, no upper bound.
 - Noisy Hallway / Hallway2 (the file's start, goal absorbing, cost 1 per step including the
   initial step). Upper bounds: the belief-anchor controller (`bottom.anchor_controller`,
