@@ -426,7 +426,9 @@ def rows_table(rows: list[dict], long_limit: float) -> str:
             f"(the long rows at {long_limit:g} s instead of 600 s), then `write_certificate` "
             "(what `solve --cert` adds) and `check_files` (`surecost check` in-process: "
             "read, schema, rebuild, every obligation) on it; one run each, wall s (CPU s in "
-            f"parentheses){load}. *Win*: `state` where Win came from the state-level rule "
+            f"parentheses){load}; *solve s* includes building the model from its file "
+            "(RockSample[7,8]: about 7 s), the time limit does not. *Win*: `state` where Win "
+            "came from the state-level rule "
             "(`state_win` block, docs/certificate.md), else the listed supports. *blocks*: "
             "the evidence written.", "",
             "| model | states | limit s | Win | [lower, upper] | ε met | solve s | write s | "
