@@ -174,6 +174,9 @@ class _Model:
         self._sp = sp
         self._upd: dict = {}
         self._supports: dict = {}  # interned supports (:meth:`support`)
+        self._cached: list = []  # beliefs with a successor cache, oldest first
+        self.cache_bytes = 0  # their estimated size
+        self.evictions = 0
 
     def blocks(self, z: int, a: int):
         """Return (cost vector, {z': (M, M^T, Mbool)}) for class z under a (non-target z')."""
@@ -249,10 +252,10 @@ class _Model:
     def note_cached(self, b, kids) -> None:
         """Record that b's successor cache starts now (its first action's ``kids``), and
         evict the oldest half of the caches once their estimated size passes the budget."""
-        q = self.__dict__.setdefault("_cached", [])
+        q = self._cached
         size = 200 + sum(k.x.nbytes + k.idx.nbytes + 300 for _, k in kids)
         q.append(b)
-        self.cache_bytes = getattr(self, "cache_bytes", 0) + size * max(1, len(self.enabled[b.z]))
+        self.cache_bytes += size * max(1, len(self.enabled[b.z]))
         if self.cache_bytes > self.SUCC_CACHE_BYTES:
             half = len(q) // 2
             for old in q[:half]:
@@ -260,7 +263,7 @@ class _Model:
             del q[:half]
             self.cache_bytes //= 2
             self._supports = {}  # the intern table too (noisy Hallway: 85 000 supports at 80 s)
-            self.evictions = getattr(self, "evictions", 0) + 1
+            self.evictions += 1
 
     def support(self, z: int, idx: np.ndarray) -> tuple[frozenset, np.ndarray]:
         """Return the interned (support, local index array) of class z's entries ``idx``.

@@ -323,7 +323,7 @@ def test_successor_caches_evicted_under_a_tiny_budget_keep_the_bounds_sound(monk
 
     def spy(self, b, kids):
         real(self, b, kids)
-        seen.append(getattr(self, "evictions", 0))
+        seen.append(self.evictions)
 
     monkeypatch.setattr(B._Model, "note_cached", spy)
     model = load_model(MODELS / "cheese_small.prism", None)
