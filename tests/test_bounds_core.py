@@ -206,14 +206,16 @@ def test_cheese_without_closure_contains_golden():
     assert check_fsc(p, r.fsc) == r.upper
 
 
-@settings(max_examples=25, deadline=None,
+# 1 s searches: the exact Fraction re-check below is quadratic in the points, and 5 s of
+# the faster search gave one CI draw so many points that the check ran for over 15 minutes
+@settings(max_examples=25, deadline=None, derandomize=True,
           suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
 @given(small_pomdps())
 def test_random_pomdps_bounds_and_paper_intersect(problem):
     win = _win(problem)
     assume(win.almost_sure)
     paper = api.solve(problem, epsilon=0, max_k=6)
-    r = bounds(problem, win, F(1, 1000), "mult", time_limit=5, closure=False)
+    r = bounds(problem, win, F(1, 1000), "mult", time_limit=1, closure=False)
     assert r.lower <= r.upper
     assert max(r.lower, paper.lower) <= min(r.upper, paper.upper)
     if paper.iteration.closed is not None:  # exact optimum known
@@ -223,7 +225,7 @@ def test_random_pomdps_bounds_and_paper_intersect(problem):
     assert check_subsolution(problem, win, r.subsolution) == r.lower
     if r.subsolution.witness is not None:
         check_witnesses(problem, win, r.subsolution)
-    full = api.solve(problem, epsilon=F(1, 1000), method="bounds", time_limit=5)
+    full = api.solve(problem, epsilon=F(1, 1000), method="bounds", time_limit=1)
     assert max(full.lower, paper.lower) <= min(full.upper, paper.upper)
 
 
