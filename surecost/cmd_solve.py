@@ -43,7 +43,7 @@ import sys
 from fractions import Fraction
 from pathlib import Path
 
-from surecost.cli import EXIT_LIMIT, EXIT_OK, EXIT_USAGE
+from surecost.cli import EXIT_LIMIT, EXIT_OK
 from surecost.grammar.errors import ModelError
 from surecost.progress import ProgressLine
 
@@ -137,12 +137,6 @@ def run(args) -> int:
 
     if args.epsilon is not None and args.epsilon < 0:
         raise ModelError(f"--epsilon must be non-negative, got {args.epsilon}", "--epsilon")
-    if getattr(args, "cert", None):
-        try:
-            from surecost.symbolic import certificate  # noqa: F401  (H6)
-        except ImportError:
-            print("surecost: --cert is not available in this build yet", file=sys.stderr)
-            return EXIT_USAGE
     props = _props(args)
     model = load_model(args.model, args.const)
     quiet = args.quiet

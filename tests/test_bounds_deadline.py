@@ -19,7 +19,6 @@ import time
 from fractions import Fraction as F
 from pathlib import Path
 
-import numpy as np
 import pytest
 from hypothesis import HealthCheck, given, settings
 

@@ -514,7 +514,6 @@ def test_upper_inf_without_a_controller():
                                         ("rounds_half", None),
                                         ("trap0", None), ("grid4x3", 1.0)])
 def test_method_bounds_certificates_verify(name, limit):
-    from surecost.grammar import make_problem  # noqa: F401  (the checker builds its own)
     from test_cert_roundtrip import MODELS
 
     path = MODELS / "grid4x3.prism" if name == "grid4x3" else _path(name)
