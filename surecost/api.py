@@ -226,7 +226,7 @@ def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
           method: str = "paper", time_limit: float | None = None,
           max_beliefs: int | None = None, max_k: int | None = None, progress=None,
           engine: str = "auto", constants=None, exact_closure: bool = True,
-          terminal: str = "zero") -> SolveResult:
+          terminal: str = "zero", jobs: int = 1) -> SolveResult:
     """Bound optCost of ``prop`` on a model with the paper's Algorithm 1, exactly.
 
     1. Almost-sure analysis: Win, Allow (paper §4.2). If an initial support is not in
@@ -237,6 +237,9 @@ def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
        out finite and is solved exactly, or a limit (time, beliefs, k, Ctrl-C) is hit.
 
     ``progress(step)`` is called after every k with an ``iteration.Step``.
+    ``jobs`` (method "bounds" only): processes for the point search; the jobs − 1 extra
+    ones search for lower-bound points only and share them (``symbolic/parallel.py``);
+    1 (default): one process. More than the machine's cores does not help.
     ``terminal="mdp"`` (method "paper" only) values the horizon-k leaves by exact
     fully observable corner values instead of 0 (``iteration.algorithm1``): a higher
     lower bound, no certificate.
@@ -248,6 +251,8 @@ def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
         raise ModelError(f"unknown mode {mode!r} (mult, add)", "--mode")
     if method not in ("paper", "bounds"):
         raise ModelError(f"unknown method {method!r} (paper, bounds)", "--method")
+    if not isinstance(jobs, int) or jobs < 1:
+        raise ModelError(f"jobs must be a positive integer, not {jobs!r}", "--jobs")
     if terminal not in ("zero", "mdp") or (terminal != "zero" and method != "paper"):
         raise ModelError(f"terminal {terminal!r}: 'zero', or 'mdp' with method 'paper'",
                          "terminal")
@@ -274,7 +279,7 @@ def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
         from surecost.symbolic.bounds import solve_result
 
         return _consistent(solve_result(SolveResult, problem, win, eps, mode, time_limit,
-                                        progress, start, base))
+                                        progress, start, base, jobs=jobs))
     t0 = time.monotonic()
     try:  # a state-level Win (statewin.py) comes fast; the pair chain may be huge
         chain = solve_chain(problem, win,

@@ -67,6 +67,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--time-limit", type=float, metavar="S",
                    help="stop each property's solve after S seconds, model building not "
                         "counted (exit 3)")
+    p.add_argument("--jobs", type=int, default=1, metavar="N",
+                   help="--method bounds: search with N processes, the N-1 extra ones "
+                        "looking for lower-bound points only and sharing them (default 1: "
+                        "one process); N up to the number of cores makes sense")
     p.add_argument("--max-beliefs", type=int, metavar="N", help="stop past N beliefs (exit 3)")
     p.add_argument("--max-k", type=int, metavar="K", help="stop after horizon K (exit 3)")
     p.add_argument("--cert", metavar="FILE", help="write a proof certificate (JSON)")

@@ -153,7 +153,8 @@ def run(args) -> int:
         try:
             res = api.solve(model, text, epsilon=args.epsilon, mode=args.mode,
                             method=args.method, time_limit=args.time_limit,
-                            max_beliefs=args.max_beliefs, max_k=args.max_k, progress=prog)
+                            max_beliefs=args.max_beliefs, max_k=args.max_k, progress=prog,
+                            jobs=getattr(args, "jobs", 1))
         finally:
             prog.done()
         results.append(res)

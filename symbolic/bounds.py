@@ -848,6 +848,7 @@ class _Search:
         self.upper_only = False  # the lower points will not be checked again: upper side only
         self.explore = 0.1  # per-step probability of an exploring action in upper trials
         self.rate: dict = {}  # side -> (decayed gain, decayed CPU seconds)
+        self.poll = None  # called between iterations of run (--jobs: parallel.Pool.exchange)
 
     def bounds(self) -> tuple[float, float]:
         lo = sum(p * self.L(b) for p, b in self.roots)
@@ -1280,7 +1281,11 @@ class _Search:
                     self.sweep(deadline)
                     self.t_sweep += time.process_time() - c1
                 last = self._progress(progress, last, t_start)
+                if self.poll is not None:
+                    self.poll()
             last = self._progress(progress, last, t_start)
+            if self.poll is not None:
+                self.poll()
 
     def cpu_stats(self) -> dict:
         """CPU seconds per kind of search work, trial counts and the current time split."""
@@ -1958,8 +1963,11 @@ def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stat
 
 def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: float | None = None,
            progress=None, start: float | None = None, closure: bool = True,
-           closure_beliefs: int = 20000, max_depth: int = 250) -> BoundsResult:
-    """Compute certified [lower, upper] on optCost with the point-based search (module doc)."""
+           closure_beliefs: int = 20000, max_depth: int = 250, jobs: int = 1) -> BoundsResult:
+    """Compute certified [lower, upper] on optCost with the point-based search (module doc).
+
+    ``jobs`` > 1: stage 2 forks jobs − 1 processes that search for lower points only and
+    exchange points with this one about once a second (``parallel.py``)."""
     from .iteration import algorithm1
 
     start = time.monotonic() if start is None else start
@@ -2160,6 +2168,25 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     else:
         certify(time.monotonic() + 0.5 * left(), deadline, left() > 2.0)
     stats["t_first_trial"] = round(time.monotonic() - start, 3)
+    pool = None
+    if jobs > 1 and (deadline is None or left() > 3.0):
+        from .parallel import Pool
+
+        pool = Pool(search, jobs, deadline)
+        search.poll = pool.exchange
+
+    def stop_pool(drain: bool = True) -> None:
+        """Take the workers' last points (``drain``), stop and join them (once)."""
+        nonlocal pool
+        if pool is None:
+            return
+        p, pool = pool, None
+        search.poll = None
+        try:
+            p.stop() if drain else p.close()
+        finally:
+            stats["workers"] = p.stats()
+
     goal = 0.5
     chunk = 20.0
     lower_done = False  # with a time limit: the last lower check has been made
@@ -2179,6 +2206,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                     break
                 lower_done = True  # no time for another lower check: improve the upper one
                 search.upper_only = True
+                stop_pool(False)
             # search in growing chunks, certifying after each (anytime certified bounds).
             # With a time limit: the first chunk is short (a fifth of what is left, so the
             # first check measures the cost of certifying), and a chunk stops once the
@@ -2207,6 +2235,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                     # measured cost: this is the last lower check; a guess only: end the
                     # chunk and measure (the check may still use up to the deadline)
                     last = bool(ccost["lower"])
+                    if last:
+                        stop_pool()  # their last points go into this last lower check
                     break
                 if now2 >= sdl or now2 < step:  # chunk over, or the float goal is met
                     break
@@ -2237,16 +2267,18 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                     break
     except KeyboardInterrupt:
         reason = "interrupted"
+    finally:
+        stop_pool(False)
     crit = _crit(epsilon, mode, best_lower, best_upper)
     return BoundsResult(best_lower, best_upper, best_fsc, best_sub, history, crit is not None,
                         crit, reason if crit is None else "criterion met", search.trials, stats)
 
 
 def solve_result(result_cls, problem, win, eps: Fraction, mode: str, time_limit, progress,
-                 start: float, base: dict):
+                 start: float, base: dict, jobs: int = 1):
     """Run :func:`bounds` and wrap it as ``api.SolveResult`` (plus ``fsc``, ``subsolution``)."""
     res = bounds(problem, win, eps, mode, time_limit=time_limit, progress=progress,
-                 start=start)
+                 start=start, jobs=jobs)
     out = result_cls(lower=res.lower, upper=res.upper, almost_sure=True,
                      certified=res.certified, reason=res.reason, criterion=res.criterion,
                      history=res.history, seconds=time.monotonic() - start, **base)

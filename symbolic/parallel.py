@@ -1,0 +1,248 @@
+"""Parallel lower-bound search for ``solve --method bounds --jobs N`` (``bounds.bounds``).
+
+With N > 1, stage 2 forks N − 1 worker processes once the search state exists. Each
+inherits the ``_Search`` (copy on write) and does lower-only work: ``lower_trial`` from a
+root drawn by its probability (its own rng seed) and a quarter of that time in ``sweep``
+over the points it found itself, until the deadline or a stop message. The main process
+does everything it does with N = 1 (HSVI, upper side, its own lower trials, the exact
+checks, progress) and calls :meth:`Pool.exchange` between search iterations.
+
+Exchange (about once a second, one Pipe per worker, strict alternation so two large
+messages never block each other): the worker sends the points it added or raised since
+its last message — per row of ``_PointRows.log``: (class z, local support indices, x on
+them, value) — and waits for nothing; the main adds them with ``_Lower.add`` (hint None:
+``lowercert`` then looks for witnesses itself) and replies with its own new points (those
+from other workers included, but none whose value is the one received from that worker:
+no echo). The worker sends again only after the reply has arrived.
+
+Soundness: every point is the float backup of a belief at the sender's L; the receiver's L
+is at least as high (the union of points only raises the sawtooth), so the point is just as
+valid there — and the main process's exact check (``lowercert``) re-checks every point
+anyway, so nothing the workers send can make a certificate wrong.
+
+Robustness: workers ignore SIGINT (Ctrl-C goes to the main, which stops them and returns its
+best certified bounds), exit when their parent is gone or the deadline passes, and a worker
+that dies or breaks its pipe is dropped (the main goes on alone). :meth:`Pool.stop` drains
+the last points, sends the stop message, waits a little, then terminates and joins.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import sys
+import time
+
+import numpy as np
+
+EXCHANGE_S = 1.0  # seconds between a worker's messages
+STOP_WAIT_S = 2.0  # how long stop() waits for a worker's last message before terminate()
+
+
+def collect(L, sent: dict, recv: dict) -> list:
+    """The points of ``L`` added or raised since the log positions ``sent`` (updated), as
+    (z, idx, x[idx], v), leaving out rows whose value is the one ``recv`` holds for them
+    (they came from the peer this goes to)."""
+    out = []
+    for z, pr in L.pts.items():
+        k = sent.get(z, 0)
+        if pr.nlog <= k:
+            continue
+        rows = np.unique(pr.log[k:pr.nlog])
+        sent[z] = pr.nlog
+        vals = L.value[z]
+        for r in rows.tolist():
+            v = vals[r]
+            if recv.get((z, r)) == v:
+                continue
+            u, x = L.beliefs[z][r]
+            idx = np.flatnonzero(x > 0)
+            out.append((z, idx, x[idx], v))
+    return out
+
+
+def take(search, pts: list, recv: dict, store: bool = False) -> int:
+    """Add the received points to ``search.L``; record their rows' values in ``recv`` (so
+    they are not sent back). Returns how many changed L."""
+    from .bounds import _Belief
+
+    L, m = search.L, search.m
+    n = 0
+    for z, idx, xs, v in pts:
+        u, idx = m.support(z, np.asarray(idx, dtype=np.int64))
+        x = np.zeros(len(m.cls[z]))
+        x[idx] = xs
+        rows = L.rows
+        b = _Belief(z, u, x, idx)
+        new = L.add(b, float(v), None)
+        if L.rows != rows:
+            n += 1
+            row = L.index[(u, x[idx].tobytes())]
+            recv[(z, row)] = L.value[z][row]
+            if new and store:
+                search.stored.append(b)
+    return n
+
+
+def _worker(search, conn, wid: int, deadline, cache_bytes: int, ppid: int) -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+    search.m.SUCC_CACHE_BYTES = cache_bytes
+    search.rng = np.random.default_rng(1000 + wid)
+    search.deadline = deadline
+    search.lower_trials = 0
+    search.t_low = search.t_sweep = 0.0
+    search.stored = []  # sweeps: this worker's own points (the main sweeps its own)
+    search.sweep_at = 0
+    L = search.L
+    sent = {z: pr.nlog for z, pr in L.pts.items()}  # the main has all points up to now
+    recv: dict = {}
+    st = {"trials": 0, "sent": 0, "received": 0, "taken": 0}
+    awaiting = False
+    last = time.monotonic()
+    roots = search.roots
+    tot = sum(p for p, _ in roots)
+
+    def stats():
+        st["trials"] = search.lower_trials
+        st["points"] = L.count
+        st["cpu"] = round(time.process_time(), 2)
+        return dict(st)
+
+    try:
+        while True:
+            now = time.monotonic()
+            if (deadline is not None and now > deadline) or os.getppid() != ppid:
+                break
+            if conn.poll(0):
+                msg = conn.recv()
+                if msg is None:
+                    break
+                st["received"] += len(msg)
+                st["taken"] += take(search, msg, recv, store=False)
+                awaiting = False
+            if not awaiting and now - last >= EXCHANGE_S:
+                pts = collect(L, sent, recv)
+                st["sent"] += len(pts)
+                conn.send(("pts", pts, stats()))
+                awaiting = True
+                last = now
+            r = search.rng.random() * tot
+            rb = roots[-1][1]
+            for p, b in roots:
+                r -= p
+                if r < 0:
+                    rb = b
+                    break
+            c0 = time.process_time()
+            search.lower_trial(rb)
+            c1 = time.process_time()
+            search.t_low += c1 - c0
+            if search.t_sweep < 0.25 * search.t_low:
+                search.sweep(time.monotonic() + 0.5)
+                search.t_sweep += time.process_time() - c1
+        pts = collect(L, sent, recv)
+        st["sent"] += len(pts)
+        conn.send(("end", pts, stats()))
+    except (EOFError, OSError):
+        pass
+    finally:
+        try:
+            conn.close()
+        except OSError:
+            pass
+
+
+class Pool:
+    """The main process's side: N − 1 workers forked from the current search state."""
+
+    def __init__(self, search, jobs: int, deadline):
+        import multiprocessing as mp
+
+        from .bounds import _Model
+
+        ctx = mp.get_context("fork")
+        self.search = search
+        share = max(1, _Model.SUCC_CACHE_BYTES // jobs)
+        search.m.SUCC_CACHE_BYTES = share
+        self.workers = []  # [proc, conn, sent, recv, stats, state] state: live/done/dead
+        sys.stdout.flush()
+        sys.stderr.flush()
+        L = search.L
+        for wid in range(1, jobs):
+            a, b = ctx.Pipe(duplex=True)
+            p = ctx.Process(target=_worker, args=(search, b, wid, deadline, share,
+                                                  os.getpid()), daemon=True)
+            p.start()
+            b.close()
+            sent = {z: pr.nlog for z, pr in L.pts.items()}
+            self.workers.append({"proc": p, "conn": a, "sent": sent, "recv": {},
+                                 "stats": {}, "state": "live", "received": 0, "taken": 0})
+
+    def _handle(self, w, msg, reply: bool) -> None:
+        kind, pts, st = msg
+        w["stats"] = st
+        w["received"] += len(pts)
+        w["taken"] += take(self.search, pts, w["recv"], store=False)
+        if kind == "end":
+            w["state"] = "done"
+        elif reply:
+            w["conn"].send(collect(self.search.L, w["sent"], w["recv"]))
+
+    def exchange(self) -> None:
+        """Take the workers' waiting messages and reply to each with the main's new points."""
+        for w in self.workers:
+            if w["state"] != "live":
+                continue
+            try:
+                while w["state"] == "live" and w["conn"].poll(0):
+                    self._handle(w, w["conn"].recv(), True)
+            except (EOFError, OSError, ValueError):
+                w["state"] = "dead"
+            if w["state"] == "live" and not w["proc"].is_alive():
+                w["state"] = "dead"
+
+    def stop(self, wait: float = STOP_WAIT_S) -> None:
+        """Drain the workers' last points, stop them, join (terminate after ``wait`` s)."""
+        for w in self.workers:
+            if w["state"] == "live":
+                try:
+                    w["conn"].send(None)
+                except (OSError, ValueError):
+                    w["state"] = "dead"
+        end = time.monotonic() + wait
+        for w in self.workers:
+            try:
+                while w["state"] == "live":
+                    left = end - time.monotonic()
+                    if left <= 0 or not w["conn"].poll(left):
+                        break
+                    self._handle(w, w["conn"].recv(), False)
+            except (EOFError, OSError, ValueError):
+                w["state"] = "dead"
+        self.close()
+
+    def close(self) -> None:
+        """Terminate and join every worker (no message exchange)."""
+        for w in self.workers:
+            p = w["proc"]
+            p.join(0.2 if w["state"] == "done" else 0)
+            if p.is_alive():
+                p.terminate()
+                p.join(1.0)
+            if p.is_alive():
+                p.kill()
+                p.join(1.0)
+            try:
+                w["conn"].close()
+            except OSError:
+                pass
+            if w["state"] == "live":
+                w["state"] = "stopped"
+
+    def stats(self) -> list:
+        """Per worker: its state, lower trials, points (its L), points it sent / the main
+        took (changed the main's L), points it got from the main, its CPU seconds."""
+        return [{"state": w["state"], "trials": w["stats"].get("trials"),
+                 "points": w["stats"].get("points"), "sent": w["received"],
+                 "taken": w["taken"], "got": w["stats"].get("received"),
+                 "cpu": w["stats"].get("cpu")} for w in self.workers]
