@@ -77,7 +77,7 @@ def load(spec):
     raise ValueError(kind)
 
 
-def run_row(row, verify: bool) -> dict:
+def run_row(row, verify: bool, jobs: int = 1) -> dict:
     from surecost import api
 
     key, label, spec, prop, eps, limit, _ = row
@@ -85,8 +85,10 @@ def run_row(row, verify: bool) -> dict:
     model = load(spec)
     w1 = time.perf_counter()
     res = api.solve(model, prop, epsilon=Fraction(eps), mode="mult", method="bounds",
-                    time_limit=limit)
+                    time_limit=limit, jobs=jobs)
     wall, cpu = time.perf_counter() - w1, time.process_time() - c0
+    workers = (getattr(getattr(res, "bounds", None), "stats", None) or {}).get("workers", [])
+    cpu += sum(w.get("cpu") or 0.0 for w in workers)  # the worker processes' CPU (--jobs)
     lo, hi = res.lower, res.upper
     gap = (float(hi) - float(lo)) / float(lo) if lo and hi != float("inf") else float("inf")
     out = {"key": key, "label": label, "states": res.problem.n_states,
@@ -94,7 +96,7 @@ def run_row(row, verify: bool) -> dict:
            "gap": gap, "certified": res.certified, "reason": res.reason,
            "epsilon": eps, "limit": limit, "wall": wall, "cpu": cpu,
            "load": w1 - w0, "points": len(res.subsolution.points) if res.subsolution else 0,
-           "nodes": len(res.fsc.actions) if res.fsc else 0, "verified": None}
+           "nodes": len(res.fsc.actions) if res.fsc else 0, "verified": None, "jobs": jobs}
     if verify and res.fsc is not None and out["points"] <= 400 and res.problem.n_states <= 200:
         sys.path.insert(0, str(REPO / "tests"))
         from test_bounds_core import check_fsc, check_subsolution
@@ -107,15 +109,15 @@ def run_row(row, verify: bool) -> dict:
 
 def table(rows: list[dict]) -> str:
     head = ("| model | states | ε | limit s | certified lower | certified upper | gap | "
-            "ε met | wall s | CPU s | points | FSC nodes |")
-    lines = [head, "|" + "---|" * 12]
+            "ε met | wall s | CPU s | points | FSC nodes | jobs |")
+    lines = [head, "|" + "---|" * 13]
     for r in rows:
         gap = "∞" if r["gap"] == float("inf") else f"{100 * r['gap']:.2f} %"
         lines.append(
             f"| {r['label']} | {r['states']} | {r['epsilon']} | {r['limit']} | "
             f"{r['lower']:.6g} | {r['upper']:.6g} | {gap} | "
             f"{'yes' if r['certified'] else 'no (' + r['reason'] + ')'} | {r['wall']:.1f} | "
-            f"{r['cpu']:.1f} | {r['points']} | {r['nodes']} |")
+            f"{r['cpu']:.1f} | {r['points']} | {r['nodes']} | {r.get('jobs', 1)} |")
     return "\n".join(lines)
 
 
@@ -128,7 +130,8 @@ SECTION_HEAD = """## Certified bounds beyond the paper (`solve --method bounds`)
 `benchmarks/bench_bounds.py` (machine: 2 cores shared with other jobs; wall-clock limit per
 row, mode mult). Lower = exact sawtooth sub-solution value at b0, upper = exact value of a
 finite-state controller on its product chain; both re-checked exactly before being reported.
-Gap = (upper − lower)/lower. Wall time excludes parsing; CPU includes it."""
+Gap = (upper − lower)/lower. Wall time excludes parsing; CPU includes it. Jobs: the
+processes of the search (`--jobs`; CPU then sums all of them)."""
 
 
 NOTES = """Notes (2026-12-13; each row one run; two benchmark jobs side by side on the 2 cores,
@@ -173,6 +176,8 @@ def main(argv=None) -> int:
     ap.add_argument("--json", default=None, help="append each row as a JSON line here")
     ap.add_argument("--limit", type=float, default=None,
                     help="override the wall-clock limit (s) of the 10-minute rows (shown in the table)")
+    ap.add_argument("--jobs", type=int, default=1,
+                    help="processes per solve (solve --jobs; shown in the jobs column)")
     args = ap.parse_args(argv)
     keys = set(args.only.split(",")) if args.only else None
     rows = []
@@ -185,7 +190,7 @@ def main(argv=None) -> int:
             continue
         if args.limit is not None and row[6]:
             row = row[:5] + (int(args.limit) if args.limit == int(args.limit) else args.limit,) + row[6:]
-        r = run_row(row, verify=True)
+        r = run_row(row, verify=True, jobs=args.jobs)
         rows = [x for x in rows if x["key"] != r["key"]] + [r]
         print(json.dumps(r), flush=True)
         if args.json:

@@ -39,49 +39,79 @@ EXCHANGE_S = 1.0  # seconds between a worker's messages
 STOP_WAIT_S = 2.0  # how long stop() waits for a worker's last message before terminate()
 
 
-def collect(L, sent: dict, recv: dict) -> list:
-    """The points of ``L`` added or raised since the log positions ``sent`` (updated), as
-    (z, idx, x[idx], v), leaving out rows whose value is the one ``recv`` holds for them
-    (they came from the peer this goes to)."""
+class Link:
+    """One side's bookkeeping of one peer: the values received per row (no echo), and the
+    row numbers of the points that came from the peer, both ways (to translate the
+    witness hints of ``_Lower.hint``, which are row numbers of the sender's L)."""
+
+    __slots__ = ("recv", "mine_of", "peer_of", "sent", "n0")
+
+    def __init__(self, L):
+        self.recv: dict = {}  # (z, local row) -> value received from the peer
+        self.mine_of: dict = {}  # (z, peer's row) -> local row
+        self.peer_of: dict = {}  # (z, local row) -> peer's row
+        self.sent = {z: pr.nlog for z, pr in L.pts.items()}  # log positions sent so far
+        self.n0 = {z: pr.n for z, pr in L.pts.items()}  # rows from before the fork: shared
+
+
+def collect(L, link: Link) -> list:
+    """The points of ``L`` added or raised since the last send to ``link``'s peer, as
+    (z, row, idx, x[idx], v, hint), leaving out rows whose value is the one received from
+    that peer. In ``hint`` a witness row j of ours is j, a row that came from the peer is
+    −1 − (the peer's row number)."""
     out = []
+    peer_of = link.peer_of
     for z, pr in L.pts.items():
-        k = sent.get(z, 0)
+        k = link.sent.get(z, 0)
         if pr.nlog <= k:
             continue
         rows = np.unique(pr.log[k:pr.nlog])
-        sent[z] = pr.nlog
+        link.sent[z] = pr.nlog
         vals = L.value[z]
         for r in rows.tolist():
             v = vals[r]
-            if recv.get((z, r)) == v:
+            if link.recv.get((z, r)) == v:
                 continue
             u, x = L.beliefs[z][r]
             idx = np.flatnonzero(x > 0)
-            out.append((z, idx, x[idx], v))
+            h = L.hint[z][r]
+            if h:
+                h = {key: (-1 - peer_of[(key[1], j)]) if (key[1], j) in peer_of else j
+                     for key, j in h.items()}
+            out.append((z, r, idx, x[idx], v, h))
     return out
 
 
-def take(search, pts: list, recv: dict, store: bool = False) -> int:
-    """Add the received points to ``search.L``; record their rows' values in ``recv`` (so
-    they are not sent back). Returns how many changed L."""
+def take(search, pts: list, link: Link) -> int:
+    """Add the received points to ``search.L`` (with their witness hints translated to
+    our rows; a witness we cannot place is left out: ``lowercert`` then searches), and
+    note them in ``link``. Returns how many changed L."""
     from .bounds import _Belief
 
     L, m = search.L, search.m
-    n = 0
-    for z, idx, xs, v in pts:
+    changed = []
+    for z, rs, idx, xs, v, h in pts:
         u, idx = m.support(z, np.asarray(idx, dtype=np.int64))
         x = np.zeros(len(m.cls[z]))
         x[idx] = xs
         rows = L.rows
-        b = _Belief(z, u, x, idx)
-        new = L.add(b, float(v), None)
+        L.add(_Belief(z, u, x, idx), float(v), None)
+        row = L.index[(u, x[idx].tobytes())]
+        link.mine_of[(z, rs)] = row
+        link.peer_of[(z, row)] = rs
         if L.rows != rows:
-            n += 1
-            row = L.index[(u, x[idx].tobytes())]
-            recv[(z, row)] = L.value[z][row]
-            if new and store:
-                search.stored.append(b)
-    return n
+            link.recv[(z, row)] = L.value[z][row]
+            changed.append((z, row, h))
+    for z, row, h in changed:  # after the whole message: its own rows can be witnesses
+        if h:
+            got = {}
+            for key, j in h.items():
+                j = -1 - j if j < 0 else (j if j < link.n0[key[1]]
+                                          else link.mine_of.get((key[1], j)))
+                if j is not None:
+                    got[key] = j
+            L.hint[z][row] = got or None
+    return len(changed)
 
 
 def _worker(search, conn, wid: int, deadline, cache_bytes: int, ppid: int) -> None:
@@ -94,8 +124,7 @@ def _worker(search, conn, wid: int, deadline, cache_bytes: int, ppid: int) -> No
     search.stored = []  # sweeps: this worker's own points (the main sweeps its own)
     search.sweep_at = 0
     L = search.L
-    sent = {z: pr.nlog for z, pr in L.pts.items()}  # the main has all points up to now
-    recv: dict = {}
+    link = Link(L)  # the main has all points up to now
     st = {"trials": 0, "sent": 0, "received": 0, "taken": 0}
     awaiting = False
     last = time.monotonic()
@@ -118,10 +147,10 @@ def _worker(search, conn, wid: int, deadline, cache_bytes: int, ppid: int) -> No
                 if msg is None:
                     break
                 st["received"] += len(msg)
-                st["taken"] += take(search, msg, recv, store=False)
+                st["taken"] += take(search, msg, link)
                 awaiting = False
             if not awaiting and now - last >= EXCHANGE_S:
-                pts = collect(L, sent, recv)
+                pts = collect(L, link)
                 st["sent"] += len(pts)
                 conn.send(("pts", pts, stats()))
                 awaiting = True
@@ -140,7 +169,7 @@ def _worker(search, conn, wid: int, deadline, cache_bytes: int, ppid: int) -> No
             if search.t_sweep < 0.25 * search.t_low:
                 search.sweep(time.monotonic() + 0.5)
                 search.t_sweep += time.process_time() - c1
-        pts = collect(L, sent, recv)
+        pts = collect(L, link)
         st["sent"] += len(pts)
         conn.send(("end", pts, stats()))
     except (EOFError, OSError):
@@ -162,6 +191,7 @@ class Pool:
 
         ctx = mp.get_context("fork")
         self.search = search
+        self.cpu = 0.0  # the main's CPU seconds in exchange()
         share = max(1, _Model.SUCC_CACHE_BYTES // jobs)
         search.m.SUCC_CACHE_BYTES = share
         self.workers = []  # [proc, conn, sent, recv, stats, state] state: live/done/dead
@@ -174,22 +204,28 @@ class Pool:
                                                   os.getpid()), daemon=True)
             p.start()
             b.close()
-            sent = {z: pr.nlog for z, pr in L.pts.items()}
-            self.workers.append({"proc": p, "conn": a, "sent": sent, "recv": {},
+            self.workers.append({"proc": p, "conn": a, "link": Link(L),
                                  "stats": {}, "state": "live", "received": 0, "taken": 0})
 
     def _handle(self, w, msg, reply: bool) -> None:
         kind, pts, st = msg
         w["stats"] = st
         w["received"] += len(pts)
-        w["taken"] += take(self.search, pts, w["recv"], store=False)
+        w["taken"] += take(self.search, pts, w["link"])
         if kind == "end":
             w["state"] = "done"
         elif reply:
-            w["conn"].send(collect(self.search.L, w["sent"], w["recv"]))
+            w["conn"].send(collect(self.search.L, w["link"]))
 
     def exchange(self) -> None:
         """Take the workers' waiting messages and reply to each with the main's new points."""
+        c0 = time.process_time()
+        try:
+            self._exchange()
+        finally:
+            self.cpu += time.process_time() - c0
+
+    def _exchange(self) -> None:
         for w in self.workers:
             if w["state"] != "live":
                 continue
@@ -245,4 +281,5 @@ class Pool:
         return [{"state": w["state"], "trials": w["stats"].get("trials"),
                  "points": w["stats"].get("points"), "sent": w["received"],
                  "taken": w["taken"], "got": w["stats"].get("received"),
-                 "cpu": w["stats"].get("cpu")} for w in self.workers]
+                 "cpu": w["stats"].get("cpu"), "main_exchange_cpu": round(self.cpu, 2)}
+                for w in self.workers]
