@@ -2169,7 +2169,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         certify(time.monotonic() + 0.5 * left(), deadline, left() > 2.0)
     stats["t_first_trial"] = round(time.monotonic() - start, 3)
     pool = None
-    if jobs > 1 and (deadline is None or left() > 3.0):
+    if jobs > 1 and (deadline is None or left() > 1.0):
         from .parallel import Pool
 
         pool = Pool(search, jobs, deadline)

@@ -55,7 +55,8 @@ def test_closed_model_jobs2_is_exact():
     from surecost.grammar.loader import load_model
     from surecost.api import problem_of
 
-    p = problem_of(load_model(str(MODELS / "cheese_small.prism"), None), None)
+    p = problem_of(load_model(str(MODELS / "cheese_small.prism"), None),
+                   'R{"unit"}min=? [F "goal"]')
     win = _win(p)
     exact = bounds(p, win, F(1, 1000), "mult", time_limit=5)
     assert exact.lower == exact.upper
