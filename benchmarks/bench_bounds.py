@@ -88,7 +88,8 @@ def run_row(row, verify: bool, jobs: int = 1) -> dict:
                     time_limit=limit, jobs=jobs)
     wall, cpu = time.perf_counter() - w1, time.process_time() - c0
     workers = (getattr(getattr(res, "bounds", None), "stats", None) or {}).get("workers", [])
-    cpu += sum(w.get("cpu") or 0.0 for w in workers)  # the worker processes' CPU (--jobs)
+    if isinstance(workers, list):
+        cpu += sum(w.get("cpu") or 0.0 for w in workers)  # the worker processes' CPU (--jobs)
     lo, hi = res.lower, res.upper
     gap = (float(hi) - float(lo)) / float(lo) if lo and hi != float("inf") else float("inf")
     out = {"key": key, "label": label, "states": res.problem.n_states,

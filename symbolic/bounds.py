@@ -2172,8 +2172,11 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     if jobs > 1 and (deadline is None or left() > 1.0):
         from .parallel import Pool
 
-        pool = Pool(search, jobs, deadline)
-        search.poll = pool.exchange
+        try:
+            pool = Pool(search, jobs, deadline)
+            search.poll = pool.exchange
+        except (ValueError, OSError) as e:  # no 'fork' on this platform, or out of processes
+            stats["workers"] = f"not started: {e}"
 
     def stop_pool(drain: bool = True) -> None:
         """Take the workers' last points (``drain``), stop and join them (once)."""

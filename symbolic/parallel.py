@@ -194,18 +194,27 @@ class Pool:
         self.cpu = 0.0  # the main's CPU seconds in exchange()
         share = max(1, _Model.SUCC_CACHE_BYTES // jobs)
         search.m.SUCC_CACHE_BYTES = share
-        self.workers = []  # [proc, conn, sent, recv, stats, state] state: live/done/dead
-        sys.stdout.flush()
+        self.workers = []  # state: live, done (sent its last message), dead, stopped
+        sys.stdout.flush()  # (a forked child would flush the parent's buffered output again)
         sys.stderr.flush()
-        L = search.L
-        for wid in range(1, jobs):
-            a, b = ctx.Pipe(duplex=True)
-            p = ctx.Process(target=_worker, args=(search, b, wid, deadline, share,
-                                                  os.getpid()), daemon=True)
+        try:
+            for wid in range(1, jobs):
+                self._start(ctx, wid, deadline, share)
+        except BaseException:
+            self.close()  # the ones already started
+            raise
+
+    def _start(self, ctx, wid: int, deadline, share: int) -> None:
+        L = self.search.L
+        a, b = ctx.Pipe(duplex=True)
+        p = ctx.Process(target=_worker, args=(self.search, b, wid, deadline, share,
+                                              os.getpid()), daemon=True)
+        try:
             p.start()
+        finally:
             b.close()
-            self.workers.append({"proc": p, "conn": a, "link": Link(L),
-                                 "stats": {}, "state": "live", "received": 0, "taken": 0})
+        self.workers.append({"proc": p, "conn": a, "link": Link(L), "stats": {},
+                             "state": "live", "received": 0, "taken": 0})
 
     def _handle(self, w, msg, reply: bool) -> None:
         kind, pts, st = msg

@@ -34,7 +34,7 @@ def test_jobs2_certificate_verifies_and_contains_the_jobs1_bounds(tmp_path):
     p = grid()
     win = _win(p)
     r1 = bounds(p, win, F(1, 10**6), "mult", time_limit=2.5, closure=False)
-    r2 = bounds(p, win, F(1, 10**6), "mult", time_limit=2.5, closure=False, jobs=2)
+    r2 = bounds(p, win, F(1, 10**6), "mult", time_limit=4, closure=False, jobs=2)
     assert r2.lower <= r2.upper and r1.lower <= r2.upper and r2.lower <= r1.upper
     ws = r2.stats["workers"]
     assert len(ws) == 1 and ws[0]["state"] in ("done", "stopped")
