@@ -174,6 +174,8 @@ class _Model:
         self._sp = sp
         self._upd: dict = {}
         self._supports: dict = {}  # interned supports (:meth:`support`)
+        self._plans: dict = {}  # (support, action) -> successor supports (:meth:`plan`)
+        self.plan_bytes = 0
         self._cached: list = []  # beliefs with a successor cache, oldest first
         self.cache_bytes = 0  # their estimated size
         self.evictions = 0
@@ -263,7 +265,38 @@ class _Model:
             del q[:half]
             self.cache_bytes //= 2
             self._supports = {}  # the intern table too (noisy Hallway: 85 000 supports at 80 s)
+            self._plans = {}
+            self.plan_bytes = 0
             self.evictions += 1
+
+    def plan(self, z: int, u: frozenset, idx: np.ndarray, a: int):
+        """Return (M^T stacked, [(z', positions in M^T·x, |class z'|, support, local
+        index array), ...]) for the successors of a belief of class z on support u
+        (local positions ``idx``) under a: the successor supports depend on (u, a) only,
+        so :func:`_succ` does one sparse product per belief. Cached, within a budget
+        (cleared with the support intern table)."""
+        key = (u, a)
+        got = self._plans.get(key)
+        if got is not None:
+            return got
+        zs, offs, mt, rb = self.stacked(z, a)
+        plan = []
+        if zs:
+            ind = np.zeros(len(self.cls[z]))
+            ind[idx] = 1.0
+            reach = rb @ ind  # > 0 exactly on the successor supports (no underflow)
+            for k, z2 in enumerate(zs):
+                lo, hi = offs[k], offs[k + 1]
+                sub = np.flatnonzero(reach[lo:hi] > 0)
+                if len(sub):
+                    u2, sub = self.support(z2, sub)
+                    plan.append((z2, lo + sub, hi - lo, u2, sub))
+        self.plan_bytes += 300 + sum(200 + 8 * len(p[1]) for p in plan)
+        if self.plan_bytes > self.SUCC_CACHE_BYTES // 8:
+            self._plans = {}
+            self.plan_bytes = 0
+        got = self._plans[key] = (mt, plan)
+        return got
 
     def support(self, z: int, idx: np.ndarray) -> tuple[frozenset, np.ndarray]:
         """Return the interned (support, local index array) of class z's entries ``idx``.
@@ -336,24 +369,16 @@ def _succ(m: _Model, b: _Belief, a: int):
     if got is not None:
         return got
     cost, _ = m.blocks(b.z, a)
-    zs, offs, mt, rb = m.stacked(b.z, a)
     c = float(cost @ b.x)
     kids = []
-    if zs:
+    mt, plan = m.plan(b.z, b.u, b.idx, a)
+    if plan:
         y = mt @ b.x
-        ind = np.zeros(len(b.x))
-        ind[b.idx] = 1.0
-        reach = rb @ ind  # > 0 exactly on the successor supports (no underflow)
-        for k, z2 in enumerate(zs):
-            lo, hi = offs[k], offs[k + 1]
-            idx = np.flatnonzero(reach[lo:hi] > 0)
-            if not len(idx):
-                continue
-            vals = np.maximum(y[lo:hi][idx], 1e-300)
+        for z2, pos, n2, u2, idx in plan:
+            vals = np.maximum(y[pos], 1e-300)
             pz = float(vals.sum())
-            x = np.zeros(hi - lo)
+            x = np.zeros(n2)
             x[idx] = vals / pz
-            u2, idx = m.support(z2, idx)
             kids.append((pz, _Belief(z2, u2, x, idx)))
     if not b.succ:
         m.note_cached(b, kids)
@@ -386,39 +411,68 @@ class _Rows:
         return self.a[: self.n]
 
 
-FILTER_MIN = 48  # fewer rows than this are evaluated without the support filter
+FILTER_MIN = 1024  # below this many (belief, row) pairs a query skips the bound pruning
+SMALL_PAIRS = 192  # up to this many (belief, row) pairs: the plain kernel over all states
+TOP_K = 2  # entries per row in its cheap upper bound on λ (_PointRows.lifts)
+
+
+class _Scratch:
+    """Preallocated temporaries of :meth:`_PointRows.lifts` (one per :class:`_Lower`)."""
+
+    SIZE = 1 << 14  # elements of the (states x beliefs x rows) chunk: 128 KB
+
+    __slots__ = ("a", "g")
+
+    def __init__(self, dmax: int):
+        self.a = np.empty(max(self.SIZE, dmax))
+        self.g = np.empty(max(self.SIZE, dmax))
 
 
 class _PointRows:
     """The rows of one observation class's points: row r is point r (raised in place).
 
+    Stored by column: ``invt[s, r]`` = 1/x_r(s) on the support of point r and +inf off
+    it, so the sawtooth weight of a belief b is λ_r(b) = fmin_s b(s)·invt[s, r] (NaN
+    where b(s) = 0 = x_r(s) is ignored by fmin; b(s) = 0 < x_r(s) gives 0): the same
+    products as min over supp x_r of b(s)/x_r(s), in two passes over a (states x beliefs
+    x rows) temporary, reduced over its first axis (contiguous slabs). ``top`` /
+    ``topv`` are each row's TOP_K largest entries (positions, 1/x there): their products
+    are a subset of λ's, so they bound λ from above exactly in floats, and a large query
+    evaluates in full only the rows whose bound can beat the best lift found
+    (:meth:`lifts`).
+
     ``log`` lists the rows in the order they were added or raised: a belief that has seen
-    the first k entries only needs the rows of ``log[k:]``. ``mask`` holds each row's
-    support as bits (64 states a word): a row lifts b only when its support is contained
-    in supp b (else some b(s) = 0 and λ = 0), so a query evaluates those rows only.
+    the first k entries only needs the rows of ``log[k:]``.
     """
 
-    __slots__ = ("d", "w", "n", "cap", "inv", "pad", "mask", "delta", "log", "nlog")
+    __slots__ = ("d", "w", "n", "cap", "invt", "top", "topv", "mask", "delta", "log", "nlog")
 
     def __init__(self, d: int):
         self.d = d
         self.w = (d + 63) // 64
+        self.mask = np.zeros((0, self.w), dtype=np.uint64)
         self.n = 0
         self.cap = 0
-        self.inv = np.zeros((0, d))
-        self.pad = np.zeros((0, d))
-        self.mask = np.zeros((0, self.w), dtype=np.uint64)
+        self.invt = np.zeros((d, 0))
+        self.top = np.zeros((TOP_K, 0), dtype=np.int64)
+        self.topv = np.zeros((TOP_K, 0))
         self.delta = np.zeros(0)
         self.log = np.zeros(16, dtype=np.int64)
         self.nlog = 0
 
     def _grow(self) -> None:
         cap = max(16, 2 * self.cap)
-        for name in ("inv", "pad", "mask", "delta"):
+        for name in ("invt", "top", "topv"):
             old = getattr(self, name)
-            new = np.zeros((cap,) + old.shape[1:], dtype=old.dtype)
-            new[: self.n] = old[: self.n]
+            new = np.zeros(old.shape[:1] + (cap,), dtype=old.dtype)
+            new[:, : self.n] = old[:, : self.n]
             setattr(self, name, new)
+        delta = np.zeros(cap)
+        delta[: self.n] = self.delta[: self.n]
+        self.delta = delta
+        mask = np.zeros((cap, self.w), dtype=np.uint64)
+        mask[: self.n] = self.mask[: self.n]
+        self.mask = mask
         self.cap = cap
 
     def _logged(self, r: int) -> None:
@@ -433,8 +487,14 @@ class _PointRows:
         r = self.n
         self.n += 1
         pos = x > 0
-        self.inv[r] = np.where(pos, 1.0 / np.where(pos, x, 1.0), 0.0)
-        self.pad[r] = np.where(pos, 0.0, np.inf)
+        col = np.where(pos, 1.0 / np.where(pos, x, 1.0), np.inf)
+        self.invt[:, r] = col
+        s = np.flatnonzero(pos)
+        s = s[np.argsort(-x[s], kind="stable")[:TOP_K]]
+        if len(s) < TOP_K:
+            s = np.concatenate([s, np.full(TOP_K - len(s), s[0])])
+        self.top[:, r] = s
+        self.topv[:, r] = col[s]
         self.mask[r] = support_bits(idx, self.w)
         self.delta[r] = delta
         self._logged(r)
@@ -444,26 +504,100 @@ class _PointRows:
         self.delta[r] = delta
         self._logged(r)
 
-    def since(self, k: int) -> np.ndarray:
-        """The rows a belief that has seen ``k`` log entries must evaluate (all rows when
-        that is no more work)."""
+    def since(self, k: int):
+        """The rows a belief that has seen ``k`` log entries must evaluate: None for all
+        rows (when that is no more work), else an index array."""
         if k == 0 or self.nlog - k >= self.n:
-            return np.arange(self.n)
+            return None
         return self.log[k:self.nlog]
 
-    def within(self, rows: np.ndarray, nms: np.ndarray) -> np.ndarray:
-        """Those of ``rows`` whose support lies inside the support of at least one of the
-        beliefs with complement bits ``nms`` (one row of words each). Few rows are
-        returned as they are (filtering them costs more than it saves; the others only
-        add λ = 0 terms)."""
-        if len(rows) <= FILTER_MIN:
-            return rows
-        mk = self.mask[rows]
+    def within(self, rr, nms: np.ndarray) -> np.ndarray:
+        """Those of the rows rr (None: all) whose support lies inside the support of at
+        least one of the beliefs with complement bits ``nms`` (one row of words each);
+        the others have λ = 0 for all of them."""
+        if rr is None:
+            rr = np.arange(self.n)
+        mk = self.mask[rr]
         if self.w == 1:
             ok = (mk[None, :, 0] & nms[:, :1]) == 0
         else:
             ok = ~((mk[None, :, :] & nms[:, None, :]) != 0).any(axis=2)
-        return rows[ok.any(axis=0)] if len(nms) > 1 else rows[ok[0]]
+        return rr[ok[0]] if len(nms) == 1 else rr[ok.any(axis=0)]
+
+    def _full(self, X: np.ndarray, S: np.ndarray, rr: np.ndarray, buf: "_Scratch"):
+        """The lifts λ_r(b)·δ_r of beliefs X (one per row) at rows rr, whose supports lie
+        in S (the union of the beliefs' supports: the states off S add nothing), in
+        chunks whose temporary fits in ``buf`` (no fresh pages, stays in cache)."""
+        nb = len(X)
+        nr = len(rr)
+        m = len(S)
+        out = np.empty((nb, nr))
+        XS = X[:, S].T[:, :, None]
+        Sc = S[:, None]
+        step = max(1, _Scratch.SIZE // (m * nb))
+        for c in range(0, nr, step):
+            e = min(nr, c + step)
+            w = e - c
+            G = self.invt[Sc, rr[c:e]]
+            T = buf.a[: m * nb * w].reshape(m, nb, w)
+            np.multiply(XS, G[:, None, :], out=T)
+            np.fmin.reduce(T, axis=0, out=out[:, c:e])
+        out *= self.delta[rr]
+        return out
+
+    def lifts(self, X: np.ndarray, S: np.ndarray, nms: np.ndarray, rr, cur: np.ndarray,
+              buf: "_Scratch"):
+        """Return (best, row): per belief of X (one per row; all of this class, supports
+        with union S and complement bits ``nms``) the largest lift over the rows rr (None:
+        all rows) and its first row in rr's order (-1 when none), exact wherever it
+        exceeds ``cur`` (elsewhere only known to be ≤ cur). Call under
+        ``np.errstate(invalid="ignore")`` (0·inf where a belief is 0 on S)."""
+        nb = len(X)
+        nr = self.n if rr is None else len(rr)
+        if nb * nr <= SMALL_PAIRS:
+            # few rows: all states, no support filter (0·x_r(s) = 0 where b(s) = 0 < x_r(s))
+            if nr == 0:
+                return np.full(nb, -np.inf), np.full(nb, -1)
+            if rr is None:
+                G, dl = self.invt[:, : self.n], self.delta[: self.n]
+            else:
+                G, dl = self.invt.take(rr, axis=1), self.delta[rr]
+            if nb == 1:
+                lift = np.fmin.reduce(X[0][:, None] * G, axis=0)
+                lift *= dl
+                j = lift.argmax()
+                return lift[j:j + 1], (np.array([j]) if rr is None else rr[j:j + 1])
+            lift = np.fmin.reduce(X.T[:, :, None] * G[:, None, :], axis=0)
+            lift *= dl
+            arg = lift.argmax(axis=1)
+            return lift[np.arange(nb), arg], (arg if rr is None else rr[arg])
+        rr = self.within(rr, nms)
+        nr = len(rr)
+        if nr == 0:
+            return np.full(nb, -np.inf), np.full(nb, -1)
+        ar = np.arange(nb)
+        if nb * nr <= FILTER_MIN:
+            lift = self._full(X, S, rr, buf)
+            arg = lift.argmax(axis=1)
+            return lift[ar, arg], rr[arg]
+        t, tv = self.top[:, rr], self.topv[:, rr]
+        ub = X[:, t[0]] * tv[0]
+        for k in range(1, TOP_K):
+            np.minimum(ub, X[:, t[k]] * tv[k], out=ub)
+        ub *= self.delta[rr]
+        # one exact lift per belief (its row of the largest bound), then only the rows
+        # whose bound reaches max(that lift, cur) can hold the first maximum above cur
+        r0 = rr[ub.argmax(axis=1)]
+        l0 = np.fmin.reduce(X * self.invt[:, r0].T, axis=1) * self.delta[r0]
+        thr = np.maximum(l0, cur)[:, None]
+        cand = (ub >= thr) & (ub > cur[:, None])
+        cols = np.flatnonzero(cand[0] if nb == 1 else cand.any(axis=0))
+        if not len(cols):
+            return np.full(nb, -np.inf), np.full(nb, -1)
+        sub = rr[cols]
+        lift = self._full(X, S, sub, buf)
+        arg = lift.argmax(axis=1)
+        return lift[ar, arg], sub[arg]
 
 
 def support_bits(idx: np.ndarray, w: int) -> np.ndarray:
@@ -481,10 +615,12 @@ class _Lower:
     """Sawtooth lower bound: corners plus points per observation class (floats).
 
     A point's value raised later overwrites its row (:class:`_PointRows`, which logs the
-    change). So L only grows, and each belief caches (log entries seen, best lift, corner
-    value, ~support bits): a query evaluates only the rows logged since its last query,
-    and of those only the rows whose support lies inside the belief's (the others give
-    λ = 0). The values are exactly those of the full max over all points.
+    change). So L only grows, and each belief caches ``b.lo`` = [log entries seen, best
+    lift, corner value, self, row of the best lift, L.rows and (q, a) of
+    :meth:`_Search.q_lower`]: a query evaluates only the rows logged since its last
+    query, and of those in full only the rows whose cheap bound can beat the best lift
+    (:meth:`_PointRows.lifts`). The values are exactly those of the full max over all
+    points.
     """
 
     def __init__(self, m: _Model, corner: np.ndarray):
@@ -499,6 +635,8 @@ class _Lower:
         self.hint: dict[int, list] = {z: [] for z in m.cls}
         self.index: dict = {}
         self.count = 0
+        self._nm: dict = {}  # support -> complement of its bits (_PointRows.within)
+        self._buf = _Scratch(max((len(st) for st in m.cls.values()), default=1))
 
     rows = 0  # rows added or raised so far (any class): the version of L
 
@@ -508,65 +646,78 @@ class _Lower:
     def _cache(self, b: _Belief) -> list:
         got = b.lo
         if got is None or got[3] is not self:
-            pr = self.pts[b.z]
-            nm = ~support_bits(b.idx, pr.w)
-            got = b.lo = [0, 0.0, float(self.cz[b.z] @ b.x), self, nm, -1]
+            nm = self._nm.get(b.u)
+            if nm is None:
+                if len(self._nm) > 200_000:
+                    self._nm = {}
+                nm = self._nm[b.u] = ~support_bits(b.idx, self.pts[b.z].w)
+            got = b.lo = [0, 0.0, float(self.cz[b.z] @ b.x), self, -1, -1, None, nm]
         return got
 
     def __call__(self, b: _Belief) -> float:
-        got = self._cache(b)
+        got = b.lo
+        if got is None or got[3] is not self:
+            got = self._cache(b)
         pr = self.pts[b.z]
-        k = got[0]
-        if k < pr.nlog:
-            rr = pr.within(pr.since(k), got[4][None, :])
-            if len(rr):
-                lift = (b.x[None, :] * pr.inv[rr] + pr.pad[rr]).min(axis=1) * pr.delta[rr]
-                j = int(lift.argmax())
-                if lift[j] > got[1]:
-                    got[1] = float(lift[j])
-                    got[5] = int(rr[j])
+        if got[0] < pr.nlog:
+            with np.errstate(invalid="ignore"):
+                v, r = pr.lifts(b.x[None, :], b.idx, got[7][None, :], pr.since(got[0]),
+                                np.array([got[1]]), self._buf)
+            if v[0] > got[1]:
+                got[1] = float(v[0])
+                got[4] = int(r[0])
             got[0] = pr.nlog
         return got[2] + got[1]
 
     def many(self, bs: list) -> list[float]:
-        """Return [L(b) for b in bs], the rows new to each belief evaluated in one array
-        operation per observation class (same values and caches as ``__call__``): over
-        the union of the beliefs' rows, where the extra rows of a belief are either
-        outside its support (λ = 0) or already counted in its cached best."""
+        """Return [L(b) for b in bs], the rows new to the beliefs of one observation class
+        evaluated in one array operation (same values and caches as ``__call__``): over
+        the union of the beliefs' rows, where the extra rows of a belief are already
+        counted in its cached best."""
         out = [0.0] * len(bs)
         groups: dict[int, list[int]] = {}
+        pts = self.pts
         for i, b in enumerate(bs):
-            got = self._cache(b)
-            if got[0] < self.pts[b.z].nlog:
-                groups.setdefault(b.z, []).append(i)
+            got = b.lo
+            if got is None or got[3] is not self:
+                got = self._cache(b)
+            if got[0] < pts[b.z].nlog:
+                g = groups.get(b.z)
+                if g is None:
+                    groups[b.z] = [i]
+                else:
+                    g.append(i)
             else:
                 out[i] = got[2] + got[1]
-        for z, ii in groups.items():
-            if len(ii) == 1:
-                out[ii[0]] = self(bs[ii[0]])
-                continue
-            pr = self.pts[z]
-            # the rows new to any of them (the others' cached bests cover the rest)
-            rr = pr.within(pr.since(min(bs[i].lo[0] for i in ii)),
-                           np.array([bs[i].lo[4] for i in ii]))
-            if len(rr):
-                X = np.array([bs[i].x for i in ii])
-                lam = (X[:, None, :] * pr.inv[rr][None] + pr.pad[rr][None]).min(axis=2)
-                lift = lam * pr.delta[rr][None, :]
-                arg = lift.argmax(axis=1)
-            for r, i in enumerate(ii):
-                got = bs[i].lo
-                if len(rr) and lift[r, arg[r]] > got[1]:
-                    got[1] = float(lift[r, arg[r]])
-                    got[5] = int(rr[arg[r]])
-                got[0] = pr.nlog
-                out[i] = got[2] + got[1]
+        if not groups:
+            return out
+        with np.errstate(invalid="ignore"):
+            for z, ii in groups.items():
+                pr = pts[z]
+                gs = [bs[i].lo for i in ii]
+                if len(ii) == 1:
+                    b = bs[ii[0]]
+                    X, S, nms = b.x[None, :], b.idx, gs[0][7][None, :]
+                    k = gs[0][0]
+                else:
+                    X = np.array([bs[i].x for i in ii])
+                    S = np.flatnonzero((X > 0).any(axis=0))
+                    nms = np.array([g[7] for g in gs])
+                    k = min(g[0] for g in gs)
+                v, r = pr.lifts(X, S, nms, pr.since(k), np.array([g[1] for g in gs]), self._buf)
+                n = pr.nlog
+                for i, g, vv, rv in zip(ii, gs, v.tolist(), r.tolist()):
+                    if vv > g[1]:
+                        g[1] = vv
+                        g[4] = rv
+                    g[0] = n
+                    out[i] = g[2] + g[1]
         return out
 
     def witness(self, b: _Belief) -> int:
         """The row (point of b's class) of b's best lift at its last query, or -1."""
         got = b.lo
-        return -1 if got is None or got[3] is not self else got[5]
+        return -1 if got is None or got[3] is not self else got[4]
 
     def add(self, b: _Belief, v: float, hint: dict | None = None) -> bool:
         """Add the point (b, v) or raise b's value to v; True when b is a new point.
@@ -867,8 +1018,8 @@ class _Search:
         """Return (min_a Q_L(b, a), argmin) over Allow(supp b); cached until L changes."""
         L = self.L
         got = b.lo
-        if got is not None and got[3] is L and len(got) > 6 and got[6] == L.rows:
-            return got[7]
+        if got is not None and got[3] is L and got[5] == L.rows:
+            return got[6]
         best = None
         per = [(a, *_succ(self.m, b, a)) for a in self.acts(b.u)]
         vals = L.many([k for _, _, kids in per for _, k in kids])
@@ -880,8 +1031,9 @@ class _Search:
                 r += 1
             if best is None or q < best[0]:
                 best = (q, a)
-        L(b)  # make sure b.lo is L's cache entry
-        b.lo[6:] = [L.rows, best]
+        got = L._cache(b)
+        got[5] = L.rows
+        got[6] = best
         return best
 
     def backup_lower(self, b: _Belief) -> None:

@@ -243,8 +243,9 @@ def test_support_filtered_queries_equal_the_full_sawtooth(monkeypatch):
         search.lower_trial(search.roots[0][1])
     kids = _kids_of(m, search) + [B._Belief(b.z, b.u, b.x, b.idx) for b in search.stored]
     assert len(kids) > 10
-    for fmin in (0, 10 ** 9):
-        monkeypatch.setattr(B, "FILTER_MIN", fmin)
+    for fmin, small in ((0, 0), (10 ** 9, 0), (10 ** 9, 10 ** 9), (B.FILTER_MIN, B.SMALL_PAIRS)):
+        monkeypatch.setattr(B, "FILTER_MIN", fmin)  # bound pruning on every query / never
+        monkeypatch.setattr(B, "SMALL_PAIRS", small)  # plain kernel on every query / never
         for k in kids:
             k.lo = None
         got = lower.many(kids)
@@ -346,3 +347,103 @@ def test_a_cut_sweep_resumes_where_it_stopped(monkeypatch):
     seen.clear()
     search.sweep()
     assert seen == list(range(n - 1, -1, -1))
+
+
+@settings(max_examples=100, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(hst.integers(1, 70), hst.integers(1, 40), hst.sampled_from([1, 1, 2, 5]),
+       hst.integers(0, 2 ** 31),
+       hst.sampled_from([(0, 0), (10 ** 9, 0), (10 ** 9, 10 ** 9)]))
+def test_point_rows_lifts_equal_the_brute_force_sawtooth(d, n, nb, seed, thr):
+    """``_PointRows.lifts`` (plain kernel, support-restricted kernel, bound pruning) gives
+    the brute-force max_r λ_r(b)·δ_r and its first row, wherever that exceeds ``cur``:
+    random rows and beliefs with random supports (zeros, tiny entries, equal rows)."""
+    rng = np.random.default_rng(seed)
+    B.FILTER_MIN, B.SMALL_PAIRS = thr
+    try:
+        pr = B._PointRows(d)
+        rows = []
+        for r in range(n):
+            if rows and rng.random() < 0.1:
+                x = rows[int(rng.integers(len(rows)))].copy()  # a duplicate: ties
+            else:
+                x = rng.random(d) * (rng.random(d) < rng.random())
+                if rng.random() < 0.3:
+                    x *= 10.0 ** -rng.integers(0, 200, d)
+                if not (x > 0).any():
+                    x[int(rng.integers(d))] = 1.0
+                x /= x.sum()
+            rows.append(x)
+            pr.add(x, np.flatnonzero(x > 0), float(rng.random() * 3 + 1e-3))
+        X = np.zeros((nb, d))
+        for i in range(nb):
+            if rng.random() < 0.5:
+                X[i] = rows[int(rng.integers(n))] * (rng.random(d) < 0.9)
+            else:
+                X[i] = rng.random(d) * (rng.random(d) < rng.random())
+            if not (X[i] > 0).any():
+                X[i, int(rng.integers(d))] = 1.0
+            X[i] /= X[i].sum()
+        cur = np.where(rng.random(nb) < 0.5, 0.0, rng.random(nb))
+        rr = None if rng.random() < 0.5 else np.sort(rng.choice(n, int(rng.integers(0, n + 1)),
+                                                                replace=False))
+        nms = np.array([~B.support_bits(np.flatnonzero(x > 0), pr.w) for x in X])
+        S = np.flatnonzero((X > 0).any(axis=0))
+        with np.errstate(invalid="ignore"):
+            v, j = pr.lifts(X, S, nms, rr, cur, B._Scratch(d))
+        cand = list(range(n)) if rr is None else rr.tolist()
+        for i in range(nb):
+            lifts = []
+            for r in cand:
+                pos = rows[r] > 0
+                lam = float((X[i][pos] / rows[r][pos]).min()) if (X[i][pos] > 0).all() else 0.0
+                lifts.append(lam * pr.delta[r])
+            if not lifts or max(lifts) <= cur[i]:
+                assert not v[i] > cur[i] * (1 + 1e-12) + 1e-300
+                continue
+            best = max(lifts)
+            assert v[i] == pytest.approx(best, rel=1e-12)
+            # the first row of the max (ties up to rounding: the exact-quotient brute force)
+            assert lifts[cand.index(int(j[i]))] == pytest.approx(best, rel=1e-12)
+    finally:
+        B.FILTER_MIN, B.SMALL_PAIRS = 1024, 192
+
+
+def test_successor_plan_cache_gives_the_uncached_children():
+    """``_succ`` through the per-(support, action) plan gives the children of the direct
+    computation (reach product, supports, normalised vectors), also after the plans are
+    cleared, and shares the plan between beliefs on one support."""
+    p = grid()
+    win, m, corners, lower, search = _setup(p)
+    for _ in range(20):
+        search.lower_trial(search.roots[0][1])
+    beliefs = _kids_of(m, search) + list(search.stored)
+    assert len(beliefs) > 10
+    for b in beliefs:
+        for a in search.acts(b.u):
+            zs, offs, mt, rb = m.stacked(b.z, a)
+            want = []
+            if zs:
+                y = mt @ b.x
+                ind = np.zeros(len(b.x))
+                ind[b.idx] = 1.0
+                reach = rb @ ind
+                for k, z2 in enumerate(zs):
+                    lo, hi = offs[k], offs[k + 1]
+                    idx = np.flatnonzero(reach[lo:hi] > 0)
+                    if len(idx):
+                        vals = np.maximum(y[lo:hi][idx], 1e-300)
+                        x = np.zeros(hi - lo)
+                        x[idx] = vals / vals.sum()
+                        want.append((float(vals.sum()), z2, idx, x))
+            for fresh in (False, True):
+                if fresh:
+                    m._plans = {}
+                c = B._Belief(b.z, b.u, b.x, b.idx)
+                cost, kids = B._succ(m, c, a)
+                assert cost == float(m.blocks(b.z, a)[0] @ b.x)
+                assert len(kids) == len(want)
+                for (pz, k), (pw, z2, idx, x) in zip(kids, want):
+                    assert pz == pw and k.z == z2 and np.array_equal(k.idx, idx)
+                    assert np.array_equal(k.x, x)
+                    assert k.u == frozenset(m.cls[z2][idx].tolist())
+            assert m.plan(b.z, b.u, b.idx, a) is m.plan(b.z, b.u, b.idx.copy(), a)
