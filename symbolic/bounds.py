@@ -545,6 +545,25 @@ class _PointRows:
         out *= self.delta[rr]
         return out
 
+    def small(self, X: np.ndarray, rr):
+        """:meth:`lifts` for few (belief, row) pairs (≤ SMALL_PAIRS, at least one row):
+        over all states without the support filter (0·x_r(s) = 0 where b(s) = 0 <
+        x_r(s), NaN where both are 0, ignored by fmin); exact for every belief."""
+        nb = len(X)
+        if rr is None:
+            G, dl = self.invt[:, : self.n], self.delta[: self.n]
+        else:
+            G, dl = self.invt.take(rr, axis=1), self.delta[rr]
+        if nb == 1:
+            lift = np.fmin.reduce(X[0][:, None] * G, axis=0)
+            lift *= dl
+            j = lift.argmax()
+            return lift[j:j + 1], (np.array([j]) if rr is None else rr[j:j + 1])
+        lift = np.fmin.reduce(X.T[:, :, None] * G[:, None, :], axis=0)
+        lift *= dl
+        arg = lift.argmax(axis=1)
+        return lift[np.arange(nb), arg], (arg if rr is None else rr[arg])
+
     def lifts(self, X: np.ndarray, S: np.ndarray, nms: np.ndarray, rr, cur: np.ndarray,
               buf: "_Scratch"):
         """Return (best, row): per belief of X (one per row; all of this class, supports
@@ -553,24 +572,6 @@ class _PointRows:
         exceeds ``cur`` (elsewhere only known to be ≤ cur). Call under
         ``np.errstate(invalid="ignore")`` (0·inf where a belief is 0 on S)."""
         nb = len(X)
-        nr = self.n if rr is None else len(rr)
-        if nb * nr <= SMALL_PAIRS:
-            # few rows: all states, no support filter (0·x_r(s) = 0 where b(s) = 0 < x_r(s))
-            if nr == 0:
-                return np.full(nb, -np.inf), np.full(nb, -1)
-            if rr is None:
-                G, dl = self.invt[:, : self.n], self.delta[: self.n]
-            else:
-                G, dl = self.invt.take(rr, axis=1), self.delta[rr]
-            if nb == 1:
-                lift = np.fmin.reduce(X[0][:, None] * G, axis=0)
-                lift *= dl
-                j = lift.argmax()
-                return lift[j:j + 1], (np.array([j]) if rr is None else rr[j:j + 1])
-            lift = np.fmin.reduce(X.T[:, :, None] * G[:, None, :], axis=0)
-            lift *= dl
-            arg = lift.argmax(axis=1)
-            return lift[np.arange(nb), arg], (arg if rr is None else rr[arg])
         rr = self.within(rr, nms)
         nr = len(rr)
         if nr == 0:
@@ -660,9 +661,13 @@ class _Lower:
             got = self._cache(b)
         pr = self.pts[b.z]
         if got[0] < pr.nlog:
+            rr = pr.since(got[0])
             with np.errstate(invalid="ignore"):
-                v, r = pr.lifts(b.x[None, :], b.idx, got[7][None, :], pr.since(got[0]),
-                                np.array([got[1]]), self._buf)
+                if (pr.n if rr is None else len(rr)) <= SMALL_PAIRS:
+                    v, r = pr.small(b.x[None, :], rr)
+                else:
+                    v, r = pr.lifts(b.x[None, :], b.idx, got[7][None, :], rr,
+                                    np.array([got[1]]), self._buf)
             if v[0] > got[1]:
                 got[1] = float(v[0])
                 got[4] = int(r[0])
@@ -697,14 +702,20 @@ class _Lower:
                 gs = [bs[i].lo for i in ii]
                 if len(ii) == 1:
                     b = bs[ii[0]]
-                    X, S, nms = b.x[None, :], b.idx, gs[0][7][None, :]
-                    k = gs[0][0]
+                    X = b.x[None, :]
+                    rr = pr.since(gs[0][0])
                 else:
                     X = np.array([bs[i].x for i in ii])
-                    S = np.flatnonzero((X > 0).any(axis=0))
-                    nms = np.array([g[7] for g in gs])
-                    k = min(g[0] for g in gs)
-                v, r = pr.lifts(X, S, nms, pr.since(k), np.array([g[1] for g in gs]), self._buf)
+                    rr = pr.since(min(g[0] for g in gs))
+                if len(ii) * (pr.n if rr is None else len(rr)) <= SMALL_PAIRS:
+                    v, r = pr.small(X, rr)
+                else:
+                    if len(ii) == 1:
+                        S, nms = b.idx, gs[0][7][None, :]
+                    else:
+                        S = np.flatnonzero((X > 0).any(axis=0))
+                        nms = np.array([g[7] for g in gs])
+                    v, r = pr.lifts(X, S, nms, rr, np.array([g[1] for g in gs]), self._buf)
                 n = pr.nlog
                 for i, g, vv, rv in zip(ii, gs, v.tolist(), r.tolist()):
                     if vv > g[1]:

@@ -354,7 +354,7 @@ def test_a_cut_sweep_resumes_where_it_stopped(monkeypatch):
        hst.integers(0, 2 ** 31),
        hst.sampled_from([(0, 0), (10 ** 9, 0), (10 ** 9, 10 ** 9)]))
 def test_point_rows_lifts_equal_the_brute_force_sawtooth(d, n, nb, seed, thr):
-    """``_PointRows.lifts`` (plain kernel, support-restricted kernel, bound pruning) gives
+    """``_PointRows.small`` / ``lifts`` (plain kernel; support-restricted kernel, bound pruning) give
     the brute-force max_r λ_r(b)·δ_r and its first row, wherever that exceeds ``cur``:
     random rows and beliefs with random supports (zeros, tiny entries, equal rows)."""
     rng = np.random.default_rng(seed)
@@ -388,8 +388,12 @@ def test_point_rows_lifts_equal_the_brute_force_sawtooth(d, n, nb, seed, thr):
                                                                 replace=False))
         nms = np.array([~B.support_bits(np.flatnonzero(x > 0), pr.w) for x in X])
         S = np.flatnonzero((X > 0).any(axis=0))
+        nr = n if rr is None else len(rr)
         with np.errstate(invalid="ignore"):
-            v, j = pr.lifts(X, S, nms, rr, cur, B._Scratch(d))
+            if 0 < nb * nr <= B.SMALL_PAIRS:  # what _Lower calls for few pairs
+                v, j = pr.small(X, rr)
+            else:
+                v, j = pr.lifts(X, S, nms, rr, cur, B._Scratch(d))
         cand = list(range(n)) if rr is None else rr.tolist()
         for i in range(nb):
             lifts = []
