@@ -175,6 +175,7 @@ class _Model:
         self._upd: dict = {}
         self._supports: dict = {}  # interned supports (:meth:`support`)
         self._plans: dict = {}  # (support, action) -> successor supports (:meth:`plan`)
+        self._acts: dict = {}  # support -> the actions _Search.q_lower minimises over
         self.plan_bytes = 0
         self._cached: list = []  # beliefs with a successor cache, oldest first
         self.cache_bytes = 0  # their estimated size
@@ -266,6 +267,7 @@ class _Model:
             self.cache_bytes //= 2
             self._supports = {}  # the intern table too (noisy Hallway: 85 000 supports at 80 s)
             self._plans = {}
+            self._acts = {}
             self.plan_bytes = 0
             self.evictions += 1
 
@@ -294,6 +296,7 @@ class _Model:
         self.plan_bytes += 300 + sum(200 + 8 * len(p[1]) for p in plan)
         if self.plan_bytes > self.SUCC_CACHE_BYTES // 8:
             self._plans = {}
+            self._acts = {}
             self.plan_bytes = 0
         got = self._plans[key] = (mt, plan)
         return got
@@ -1032,7 +1035,11 @@ class _Search:
         if got is not None and got[3] is L and got[5] == L.rows:
             return got[6]
         best = None
-        per = [(a, *_succ(self.m, b, a)) for a in self.acts(b.u)]
+        m = self.m
+        acts = m._acts.get(b.u)
+        if acts is None:
+            acts = m._acts[b.u] = self.acts(b.u)
+        per = [(a, *_succ(m, b, a)) for a in acts]
         vals = L.many([k for _, _, kids in per for _, k in kids])
         r = 0
         for a, c, kids in per:
