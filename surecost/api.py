@@ -253,6 +253,9 @@ def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
         raise ModelError(f"unknown method {method!r} (paper, bounds)", "--method")
     if not isinstance(jobs, int) or jobs < 1:
         raise ModelError(f"jobs must be a positive integer, not {jobs!r}", "--jobs")
+    if jobs > 1 and method != "bounds":
+        raise ModelError(f"--jobs {jobs} needs --method bounds (the paper's iteration runs "
+                         "in one process)", "--jobs")
     if terminal not in ("zero", "mdp") or (terminal != "zero" and method != "paper"):
         raise ModelError(f"terminal {terminal!r}: 'zero', or 'mdp' with method 'paper'",
                          "terminal")

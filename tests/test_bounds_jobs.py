@@ -115,3 +115,14 @@ def test_ctrl_c_exits_with_bounds_and_no_orphan():
         except FileNotFoundError:
             continue
         assert st == "Z", f"worker {k} still running"
+
+
+def test_jobs_needs_method_bounds():
+    out = subprocess.run([sys.executable, "-m", "surecost", "solve", GRID, "--prop", GRID_PROP,
+                          "--jobs", "2", "--max-k", "2"], capture_output=True, text=True, cwd=REPO)
+    assert out.returncode == 2, (out.stdout, out.stderr)
+    assert "--jobs 2 needs --method bounds" in out.stderr and "Traceback" not in out.stderr
+    out = subprocess.run([sys.executable, "-m", "surecost", "solve", GRID, "--prop", GRID_PROP,
+                          "--method", "bounds", "--jobs", "0"], capture_output=True, text=True,
+                         cwd=REPO)
+    assert out.returncode == 2 and "positive integer" in out.stderr, out.stderr
