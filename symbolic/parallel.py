@@ -10,8 +10,10 @@ checks, progress) and calls :meth:`Pool.exchange` between search iterations.
 Exchange (about once a second, one Pipe per worker, strict alternation so two large
 messages never block each other): the worker sends the points it added or raised since
 its last message — per row of ``_PointRows.log``: (class z, local support indices, x on
-them, value) — and waits for nothing; the main adds them with ``_Lower.add`` (hint None:
-``lowercert`` then looks for witnesses itself) and replies with its own new points (those
+them, value, witness hints) — and waits for nothing; the main adds them with ``_Lower.add``
+(the hints translated to its own rows where it has the witness, so ``lowercert`` tries them
+first, as for local points: without them the exact check of received points took ~3x as
+long) and replies with its own new points (those
 from other workers included, but none whose value is the one received from that worker:
 no echo). The worker sends again only after the reply has arrived.
 
