@@ -135,12 +135,12 @@ Gap = (upper − lower)/lower. Wall time excludes parsing; CPU includes it. Jobs
 processes of the search (`--jobs`; CPU then sums all of them)."""
 
 
-NOTES = """Notes (2026-12-13; each row one run; two benchmark jobs side by side on the 2 cores,
-plus a third, shorter job during part of the Hallway2 row). Rows measured at 28d075e, except
-RockSample[7,8]: at 28d075e its 10-minute run was killed by the kernel at 14 GB (the search's
-successor caches, with a 10 KB frozenset per belief); it was re-run at 682979d, which interns
-supports and caps those caches at 1 GB (the other rows' memory was then up to 10 GB, under
-the machine's 24 GB).
+NOTES = """Notes (2026-12-13; each row one run). Rows with jobs 2 (session 5, at 239b46b and fb7c510,
+`--jobs 2`: one worker process searching lower points, both cores busy, so these rows ran one
+at a time); the other rows at 28d075e with jobs 1, two benchmark jobs side by side on the 2
+cores, plus a third, shorter job during part of the Hallway2 row; RockSample[7,8]'s jobs-1 row
+at 682979d (the interned supports and 1 GB successor-cache cap; at 28d075e its 10-minute run
+was killed by the kernel at 14 GB).
 - Fig. 3, the cheese maze and F(3) have a finite reachable belief MDP: the paper's exact
   closure gives the values, which pass the sub-solution check, so lower = upper exactly
   (F(3): 3·2^30 − 2). F(3)'s time is almost all in `iteration.solve_closed`'s float value
@@ -153,18 +153,20 @@ the machine's 24 GB).
   initial step). Upper bounds: the belief-anchor controller (`bottom.anchor_controller`,
   anchors from simulated plays from the roots, most-likely-state actions, nearest-anchor
   transitions, up to 40 improvement rounds), then the search's nodes, certified on their
-  product chain. Hallway2's upper bound went 268.9 (5 min, previous version) → 31.15: the
-  QMDP actions of the previous anchors loop on Hallway2 (Monte-Carlo mean cost 2836 against
-  44.7 for most-likely-state actions). Hallway is at 11.3 %, Hallway2 at 67 %: the 10 %
-  target is not met on either.
-- RockSample: [4,4] meets 10 % in seconds; within the 10 minutes [5,5] reaches 12.6 %, [5,7]
-  23 % and [7,8] 33 % (at 5 min, previous version: 26.5 %, 50.7 %, 57.3 %). On [5,5] the
-  upper bound (19.13) stops moving after about 30 s: upper trials, upper sweeps and
-  exploration leave the controller at a local optimum of its own backups, while the lower
-  bound keeps rising (15.83 at 90 s, 17.00 at 600 s; the sawtooth over 32-state beliefs
-  lifts slowly). Which side is far from the optimum is not known; the steady lower climb
-  suggests the lower.
-- Every row's certificate is written and checked in the `check-rows` section.
+  product chain. Hallway with jobs 2 meets 10 % (9.8 %, [14.37, 15.78]) at 598 s; with jobs 1
+  (previous version) it was 11.3 % ([14.15, 15.75]). Hallway2 (jobs 1) is at 67 %.
+- RockSample: [4,4] meets 10 % in seconds; [5,5] with jobs 2 meets it at 575 s (9.99 %,
+  [17.39, 19.13]; jobs 1, previous version: 12.6 %); the same command through the CLI with
+  `--cert` gave [17.3962, 19.1336] and its 131 MB certificate checks VERIFIED in 100 s (8.1 GB
+  of memory). On [5,5] the upper bound (19.13) stops moving after about 30 s while the lower
+  bound keeps rising (15.8 at 90 s, 17.4 at 575 s); the extra process and a faster sawtooth
+  kernel bought the last 0.4. [5,7] with jobs 2: 21.8 % (jobs 1, previous version: 22.9 %,
+  [17.59, 21.62]). [7,8]: the row is the jobs-1 one (32.6 %); a jobs-2 run at the session-5
+  code gave [23.83, 32.89], 38 % (a slightly higher lower bound, a worse upper one: the main
+  process's time goes partly to exchanging and checking the workers' points; the machine's
+  load average during that run was 6.6, other users' jobs included).
+- The jobs-1 long rows' certificates are written and checked in the `check-rows` section (at
+  50 s); the jobs-2 RockSample[5,5] one as said above.
 - CPU s includes parsing; wall s does not."""
 
 
