@@ -1436,11 +1436,7 @@ class _Search:
             # noisy Hallway's lower bound about 3x, and 0.1 less at 50 s)
             while not self.upper_only and self.t_low < self.LOWER_SHARE * self.t_hsvi \
                     and time.monotonic() <= deadline:
-                r = self.rng.random() * sum(p for p, _ in self.roots)
-                for p, rb in self.roots:
-                    r -= p
-                    if r < 0:
-                        break
+                rb = self.sample_root()
                 l0 = self.bounds()[0]
                 c0 = time.process_time()
                 self.lower_trial(rb)
@@ -1456,6 +1452,15 @@ class _Search:
             last = self._progress(progress, last, t_start)
             if self.poll is not None:
                 self.poll()
+
+    def sample_root(self) -> _Belief:
+        """A root belief drawn by its probability (the lower trials' start)."""
+        r = self.rng.random() * sum(p for p, _ in self.roots)
+        for p, rb in self.roots:
+            r -= p
+            if r < 0:
+                return rb
+        return self.roots[-1][1]
 
     def cpu_stats(self) -> dict:
         """CPU seconds per kind of search work, trial counts and the current time split."""

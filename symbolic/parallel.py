@@ -130,8 +130,6 @@ def _worker(search, conn, wid: int, deadline, cache_bytes: int, ppid: int) -> No
     st = {"trials": 0, "sent": 0, "received": 0, "taken": 0}
     awaiting = False
     last = time.monotonic()
-    roots = search.roots
-    tot = sum(p for p, _ in roots)
 
     def stats():
         st["trials"] = search.lower_trials
@@ -157,13 +155,7 @@ def _worker(search, conn, wid: int, deadline, cache_bytes: int, ppid: int) -> No
                 conn.send(("pts", pts, stats()))
                 awaiting = True
                 last = now
-            r = search.rng.random() * tot
-            rb = roots[-1][1]
-            for p, b in roots:
-                r -= p
-                if r < 0:
-                    rb = b
-                    break
+            rb = search.sample_root()
             c0 = time.process_time()
             search.lower_trial(rb)
             c1 = time.process_time()
