@@ -175,7 +175,7 @@ class _Model:
         self._upd: dict = {}
         self._supports: dict = {}  # interned supports (:meth:`support`)
         self._plans: dict = {}  # (support, action) -> successor supports (:meth:`plan`)
-        self._acts: dict = {}  # support -> the actions _Search.q_lower minimises over
+        self._acts: dict = {}  # support -> the actions of _Search.acts
         self.plan_bytes = 0
         self._cached: list = []  # beliefs with a successor cache, oldest first
         self.cache_bytes = 0  # their estimated size
@@ -1024,10 +1024,14 @@ class _Search:
         return self.eps * lo if self.mode == "mult" else self.eps
 
     def acts(self, u) -> tuple[int, ...]:
-        """Allow(u), or for a pruned support the actions ``lowercert.point_actions`` checks."""
-        from .lowercert import point_actions
+        """Allow(u), or for a pruned support the actions ``lowercert.point_actions`` checks
+        (cached per support on the model, cleared with its intern table)."""
+        got = self.m._acts.get(u)
+        if got is None:
+            from .lowercert import point_actions
 
-        return point_actions(self.problem, self.win, u)
+            got = self.m._acts[u] = point_actions(self.problem, self.win, u)
+        return got
 
     def q_lower(self, b: _Belief):
         """Return (min_a Q_L(b, a), argmin) over Allow(supp b); cached until L changes."""
@@ -1037,10 +1041,7 @@ class _Search:
             return got[6]
         best = None
         m = self.m
-        acts = m._acts.get(b.u)
-        if acts is None:
-            acts = m._acts[b.u] = self.acts(b.u)
-        per = [(a, *_succ(m, b, a)) for a in acts]
+        per = [(a, *_succ(m, b, a)) for a in self.acts(b.u)]
         vals = L.many([k for _, _, kids in per for _, k in kids])
         r = 0
         for a, c, kids in per:
