@@ -733,6 +733,11 @@ class _Lower:
         got = b.lo
         return -1 if got is None or got[3] is not self else got[4]
 
+    @staticmethod
+    def key(b: _Belief) -> tuple:
+        """The key of b's point in ``index`` (support and exact float entries)."""
+        return (b.u, b.x[b.idx].tobytes())
+
     def add(self, b: _Belief, v: float, hint: dict | None = None) -> bool:
         """Add the point (b, v) or raise b's value to v; True when b is a new point.
         ``hint``: {(action, class): row} of the witnesses behind v (see ``self.hint``)."""
@@ -741,7 +746,7 @@ class _Lower:
         # the exact float belief: a key rounded to 9 decimals would merge beliefs that
         # differ in tiny entries, and store the value of one at the other's x (λ depends
         # on the ratios of tiny entries, so such a point need not pass the check)
-        key = (b.u, x[b.idx].tobytes())
+        key = self.key(b)
         row = self.index.get(key)
         if row is not None:
             if v > self.value[z][row]:

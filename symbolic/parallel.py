@@ -97,8 +97,9 @@ def take(search, pts: list, link: Link) -> int:
         x = np.zeros(len(m.cls[z]))
         x[idx] = xs
         rows = L.rows
-        L.add(_Belief(z, u, x, idx), float(v), None)
-        row = L.index[(u, x[idx].tobytes())]
+        b = _Belief(z, u, x, idx)
+        L.add(b, float(v), None)
+        row = L.index[L.key(b)]
         link.mine_of[(z, rs)] = row
         link.peer_of[(z, row)] = rs
         if L.rows != rows:
