@@ -408,7 +408,18 @@ class BoundsMixin:
         check implies the one above, with one interpolation per successor (linear time).
         """
         obs = self.problem.obs
-        for i, (w, key, v) in enumerate(self.points):
+        # Memory: the belief updates of a point serve only its own check (its A(supp b), the
+        # witness pass, the fallback backup), and the update plans only the points of one
+        # support; so points go support by support and both caches are per point / support
+        # (kept for all, they took most of the memory: 8 GB on a 131 MB certificate).
+        order = sorted(range(len(self.points)), key=lambda i: tuple(self.points[i][0]))
+        last = None
+        for i in order:
+            w, key, v = self.points[i]
+            self.updates.clear()
+            if tuple(w) != last:
+                last = tuple(w)
+                self.bplans.clear()
             if any(s in self.target for s in w):
                 raise Failed(f"point #{i}: its support meets the target")
             if len({obs[s] for s in w}) != 1:

@@ -681,3 +681,22 @@ def test_corner_checked_with_the_sawtooth_where_the_corners_alone_do_not_pass():
     name = next(iter(point_belief(cert, singles[0])))
     bad["subsolution"]["corners"][name] = _bump(singles[0]["value"], Fraction(1, 1000))
     assert failed(recheck(bad, "cheese_small", problem)) == "subsolution-corners"
+
+
+def test_point_check_keeps_caches_per_point_and_support():
+    """Memory: ``subsolution-points`` keeps the belief updates of one point and the update
+    plans of one support at a time (kept for all points they took most of the checker's
+    memory, 8 GB on a 131 MB certificate), and still verifies."""
+    from surecost.checker.check import _bounds_checker
+
+    cert, problem = bounds_cert("robot_ran")
+    supports = {tuple(sorted(point_belief(cert, pt))) for pt in cert["subsolution"]["points"]}
+    assert len(supports) > 5, len(supports)  # enough supports for the bound to mean something
+    ck = _bounds_checker()(cert, _path("robot_ran").read_bytes(), lambda c: problem, {})
+    sizes = []
+    points = ck.ob_subsolution_points
+    ck.ob_subsolution_points = lambda: points() or sizes.append((len(ck.updates),
+                                                                  len(ck.bplans)))
+    assert ck.run().verdict == VERIFIED, ck.report.lines()
+    n_act = len(problem.actions)
+    assert sizes and sizes[0][0] <= n_act and sizes[0][1] <= n_act, (sizes, n_act)
