@@ -181,8 +181,12 @@ def make_problem(model: ExplicitPOMDP, prop, *, allow_negative: bool = False) ->
     """
     from .properties import states_satisfying
 
-    target = states_satisfying(model, prop.target)
-    avoid = states_satisfying(model, prop.avoid) - target if prop.avoid is not None else frozenset()
+    try:
+        target = states_satisfying(model, prop.target)
+        avoid = (states_satisfying(model, prop.avoid) - target if prop.avoid is not None
+                 else frozenset())
+    except ModelError as e:  # positions within the property, not the model file
+        raise prop.relocate(e) if hasattr(prop, "relocate") else e from None
     warnings = list(model.warnings)
 
     rew = model.reward(prop.reward) if prop.kind == "rmin" else None

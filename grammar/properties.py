@@ -11,7 +11,7 @@ states to avoid (ψ in ``!ψ U φ``; for a general ``ψ U φ`` it is ``!ψ``).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
 
 DEFAULT_PROPERTY = 'Rmin=? [F "goal"]'
 
@@ -26,6 +26,25 @@ class Property:
     reward: str | None = None
     query: bool = True  # "=?" (True) or ">=1" (False)
     text: str = ""
+    # Where the user wrote it, for messages about its formulas once a model resolves them
+    # (unknown label, not boolean): file (or "--prop"), line, the line as written, and the
+    # column offset of the parsed text within that line.
+    source: str = field(default="--prop", compare=False)
+    line: int = field(default=1, compare=False)
+    display: str = field(default="", compare=False)
+    indent: int = field(default=0, compare=False)
+
+    def relocate(self, e):
+        """Return the ModelError ``e`` raised on this property's formulas (positions in
+        ``text`` as parsed) placed where the user wrote the property."""
+        from .parser import caret_context
+
+        if e.line is None:
+            return e
+        e.path, e.line = self.source, self.line
+        e.column = (e.column or 1) + self.indent
+        e.context = caret_context(self.display, 1, e.column) or None
+        return e
 
 
 def states_satisfying(model, expr) -> frozenset[int]:
@@ -98,7 +117,7 @@ def parse_property(text: str, source: str = "--prop") -> Property:
                               column=getattr(left, "column", 0))
     return Property(kind=kind, target=p.right, avoid=avoid,
                     reward=p.reward if kind == "rmin" else None, query=query,
-                    text=text.strip())
+                    text=text.strip(), source=source, display=text.split("\n", 1)[0])
 
 
 def _raise(e):
@@ -106,8 +125,9 @@ def _raise(e):
 
 
 def parse_properties_file(path) -> list[Property]:
-    """Parse a properties file: one property per line; ``//`` comments, blank lines and
-    ``const`` declarations (PRISM ``.props`` style) are skipped; a trailing ``;`` is allowed.
+    """Parse a properties file: one property per line; ``//`` comments (and lines starting
+    with ``#``), blank lines and ``const`` declarations (PRISM ``.props`` style) are
+    skipped; a trailing ``;`` is allowed.
     """
     from .errors import ModelError
     from .parser import caret_context, read_text_file
@@ -116,13 +136,14 @@ def parse_properties_file(path) -> list[Property]:
     out = []
     for n, raw in enumerate(text.split("\n"), start=1):
         line = raw.split("//", 1)[0].strip()
-        if not line or line.startswith("const "):
+        if not line or line.startswith("const ") or line.startswith("#"):
             continue
+        indent = len(raw) - len(raw.lstrip())
         try:
-            out.append(parse_property(line, str(path)))
+            prop = parse_property(line, str(path))
+            out.append(replace(prop, line=n, display=raw, indent=indent))
         except ModelError as e:
             col = e.column or 1
-            indent = len(raw) - len(raw.lstrip())
             e.line, e.column = n, col + indent
             e.context = caret_context(text, n, e.column) or None
             raise

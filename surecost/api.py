@@ -26,7 +26,7 @@ from pathlib import Path
 
 from surecost.grammar.errors import ModelError
 from surecost.grammar.explicit import ExplicitPOMDP, Problem, make_problem
-from surecost.grammar.properties import DEFAULT_PROPERTY, Property
+from surecost.grammar.properties import DEFAULT_PROPERTY, Property, parse_property
 
 
 def _as_property(prop, model=None):
@@ -35,12 +35,7 @@ def _as_property(prop, model=None):
     if isinstance(prop, Property):
         return prop
     if isinstance(prop, str):
-        from surecost.grammar import properties
-
-        parse = getattr(properties, "parse_property", None)
-        if parse is None:
-            raise ModelError("property parsing is not available in this build yet", "--prop")
-        return parse(prop)
+        return parse_property(prop)
     raise TypeError(f"prop must be a string or a Property, not {type(prop).__name__}")
 
 

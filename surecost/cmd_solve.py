@@ -49,19 +49,13 @@ from surecost.progress import ProgressLine
 
 
 def _props(args) -> list:
+    """The properties to solve: ``--prop`` (a string), or every one of ``--props FILE``,
+    all parsed before the first solve (grammar.properties.parse_properties_file: errors
+    carry file:line:col)."""
     if getattr(args, "props", None):
-        path = Path(args.props)
-        if not path.exists():
-            raise ModelError("no such file", args.props)
-        out = []
-        for line in path.read_text().splitlines():
-            s = line.strip()
-            if not s or s.startswith("//") or s.startswith("#"):
-                continue
-            out.append(s)
-        if not out:
-            raise ModelError("no properties in the file", args.props)
-        return out
+        from surecost.grammar.properties import parse_properties_file
+
+        return parse_properties_file(args.props)
     return [args.prop]
 
 

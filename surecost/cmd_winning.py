@@ -18,7 +18,6 @@ from dataclasses import dataclass
 from typing import Callable, Hashable
 
 from surecost.cli import EXIT_LIMIT, EXIT_OK
-from surecost.grammar.errors import ModelError
 from surecost.progress import ProgressLine
 
 DEFAULT_PROP = 'Pmax>=1 [F "goal"]'
@@ -48,15 +47,6 @@ def _view_bdd(sw) -> _View:
 def _view_sets(r) -> _View:
     return _View(list(r.supports), list(r.initial), r.win, r.allow,
                  lambda u: r.succ.get(u, {}), lambda u: u, len(r.succ), r.complete)
-
-
-def _parse_property(text: str):
-    from surecost.grammar import properties
-
-    parse = getattr(properties, "parse_property", None)
-    if parse is None:
-        raise ModelError("property parsing is not available in this build yet", "--prop")
-    return parse(text)
 
 
 class _Progress(ProgressLine):
@@ -125,10 +115,11 @@ def _dot(problem, view: _View, path: str) -> int:
 def run(args) -> int:
     from surecost.grammar.explicit import make_problem
     from surecost.grammar.loader import load_model
+    from surecost.grammar.properties import parse_property
 
     t0 = time.perf_counter()
     model = load_model(args.model, args.const)
-    prop = _parse_property(args.prop or DEFAULT_PROP)
+    prop = parse_property(args.prop or DEFAULT_PROP)
     problem = make_problem(model, prop)
     progress = _Progress(not args.quiet and not args.json)
     t1 = time.perf_counter()

@@ -65,3 +65,30 @@ def test_properties_file(tmp_path):
     f.write_text("// nothing\n")
     with pytest.raises(ModelError, match="no property"):
         parse_properties_file(f)
+
+
+def test_model_errors_in_a_property_point_into_the_property(tmp_path, capsys):
+    """An unknown label or a non-boolean formula is found only once the model resolves the
+    property; the message names where the property was written (--prop or file:line:col,
+    with its caret), not the model file."""
+    from pathlib import Path
+
+    from surecost.cli import main
+    from surecost.grammar import load_model, make_problem
+
+    cheese = Path(__file__).resolve().parents[1] / "models" / "cheese_small.prism"
+    model = load_model(cheese)
+    with pytest.raises(ModelError) as e:
+        make_problem(model, parse_property('Rmin=? [F "nogoal"]'))
+    assert (e.value.path, e.value.line, e.value.column) == ("--prop", 1, 11), str(e.value)
+    assert e.value.context.splitlines()[1].index("^") == 2 + 10, e.value.context
+    f = tmp_path / "p.props"
+    f.write_text('R{"unit"}min=? [F "goal"]\n// two\n   Pmax>=1 [F x+1]\n')
+    bad = parse_properties_file(f)[1]
+    with pytest.raises(ModelError) as e:
+        make_problem(model, bad)
+    assert (e.value.path, e.value.line, e.value.column) == (str(f), 3, 15), str(e.value)
+    assert "not boolean" in e.value.message
+    assert main(["solve", str(cheese), "--props", str(f), "-q"]) == 2
+    err = capsys.readouterr().err
+    assert f"{f}:3:15:" in err and "Traceback" not in err, err
