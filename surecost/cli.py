@@ -11,6 +11,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import sys
+from fractions import Fraction
 
 from . import __version__
 
@@ -21,6 +22,15 @@ class _Parser(argparse.ArgumentParser):
     def error(self, message):  # argparse exits 2 on usage errors too; keep its text
         self.print_usage(sys.stderr)
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _rational(text: str) -> Fraction:
+    """An exact rational from ``p/q`` or decimal text (``0.1`` is 1/10, not the float)."""
+    try:
+        return Fraction(text.strip())
+    except (ValueError, ZeroDivisionError):
+        raise argparse.ArgumentTypeError(f"not a rational number: {text!r} "
+                                         "(write e.g. 0.1, 1/1000 or 1e-3)") from None
 
 
 def _common(p: argparse.ArgumentParser, model: bool = True) -> None:
@@ -59,7 +69,8 @@ def build_parser() -> argparse.ArgumentParser:
     g = p.add_mutually_exclusive_group()
     g.add_argument("--prop", metavar="P", help='property (default: Rmin=? [F "goal"])')
     g.add_argument("--props", metavar="FILE", help="file of properties, one per line")
-    p.add_argument("--epsilon", type=float, default=0.1, metavar="E", help="precision (0.1)")
+    p.add_argument("--epsilon", type=_rational, default=Fraction(1, 10), metavar="E",
+                   help="precision, an exact rational: 0.1 (default), 1/1000, 1e-3")
     p.add_argument("--mode", choices=["mult", "add"], default="mult",
                    help="stop when gap <= E*lower (mult, default) or gap <= E (add)")
     p.add_argument("--method", choices=["paper", "bounds"], default="paper",

@@ -160,3 +160,24 @@ def test_cli_time_limit_exits_3(capsys):
     j = json.loads(out)
     assert not j["certified"] and j["reason"] in ("time limit", "horizon limit"), j["reason"]
     assert Fraction(j["lower"]) <= Fraction(j["upper"])
+
+
+def test_epsilon_is_read_as_an_exact_rational(capsys):
+    """--epsilon takes p/q or decimal text exactly (1/3 has no float), and bad text is a
+    usage error naming the accepted forms."""
+    import json
+    from fractions import Fraction
+    from pathlib import Path
+
+    from surecost.cli import build_parser, main
+
+    cheese = str(Path(__file__).resolve().parents[1] / "models" / "cheese_small.prism")
+    args = build_parser().parse_args(["solve", cheese, "--epsilon", "1/3"])
+    assert args.epsilon == Fraction(1, 3)
+    assert build_parser().parse_args(["solve", cheese]).epsilon == Fraction(1, 10)
+    assert main(["solve", cheese, "--prop", 'R{"unit"}min=? [F "goal"]', "--epsilon", "1e-3",
+                 "-q", "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["epsilon"] == 0.001
+    with pytest.raises(SystemExit) as e:
+        main(["solve", cheese, "--epsilon", "abc"])
+    assert e.value.code == 2 and "not a rational number" in capsys.readouterr().err
