@@ -405,6 +405,7 @@ def bounds_rows(long_limit: float, keys=None, json_out=None) -> list[dict]:
         w3, c3 = time.perf_counter(), time.process_time()
         r.update(write=w2 - w1, write_cpu=c2 - c1, check=w3 - w2, check_cpu=c3 - c2,
                  verdict=rep.verdict, kb=cert.stat().st_size / 1024,
+                 check_mib=_check_memory(path, cert, consts),
                  blocks=sorted(k for k in c if k in ("state_win", "chain", "lower_dag",
                                                        "upper_dag", "subsolution", "fsc")))
         if rep.verdict != "VERIFIED":
@@ -416,6 +417,21 @@ def bounds_rows(long_limit: float, keys=None, json_out=None) -> list[dict]:
                 f.write(json.dumps(r) + "\n")
         cert.unlink()
     return out
+
+
+def _check_memory(path: Path, cert: Path, consts) -> float | None:
+    """Peak resident memory (MiB) of ``check_files`` alone, in a fresh interpreter (the
+    in-process check shares its process with the solve): what ``surecost check`` needs."""
+    code = ("import resource, sys\n"
+            "from surecost.checker.check import check_files\n"
+            "rep = check_files(sys.argv[1], sys.argv[2], sys.argv[3] or None)\n"
+            "print(rep.verdict, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+    out = subprocess.run([sys.executable, "-c", code, str(path), str(cert), consts or ""],
+                         capture_output=True, text=True)
+    try:
+        return int(out.stdout.split()[-1]) / 1024
+    except (IndexError, ValueError):
+        return None
 
 
 def rows_table(rows: list[dict], long_limit: float) -> str:
@@ -430,9 +446,10 @@ def rows_table(rows: list[dict], long_limit: float) -> str:
             "(RockSample[7,8]: about 7 s), the time limit does not. *Win*: `state` where Win "
             "came from the state-level rule "
             "(`state_win` block, docs/certificate.md), else the listed supports. *blocks*: "
-            "the evidence written.", "",
+            "the evidence written. *check MiB*: peak resident memory of the check alone, "
+            "in its own interpreter (what `surecost check` needs).", "",
             "| model | states | limit s | Win | [lower, upper] | ε met | solve s | write s | "
-            "check s | cert KiB | blocks | verdict |", "|" + "---|" * 12]
+            "check s | cert KiB | check MiB | blocks | verdict |", "|" + "---|" * 13]
     for r in rows:
         lo, hi = (float("inf") if x == "inf" else Fraction(x) for x in (r["lower"], r["upper"]))
         cells = (f"| {r['label']} | {r['states']} | {r['limit']:g} | "
@@ -440,10 +457,12 @@ def rows_table(rows: list[dict], long_limit: float) -> str:
                  f"[{_fmt(lo)}, {_fmt(hi)}] | {'yes' if r['certified'] else 'no'} | "
                  f"{r['solve']:.1f} ({r['solve_cpu']:.1f}) | ")
         if "error" in r:
-            head.append(cells + f"— | — | — | — | not written: {r['error'][:80]} |")
+            head.append(cells + f"— | — | — | — | — | not written: {r['error'][:80]} |")
             continue
         head.append(cells + f"{r['write']:.2f} ({r['write_cpu']:.2f}) | {r['check']:.2f} "
-                    f"({r['check_cpu']:.2f}) | {r['kb']:.0f} | {', '.join(r['blocks'])} | "
+                    f"({r['check_cpu']:.2f}) | {r['kb']:.0f} | "
+                    f"{'—' if r.get('check_mib') is None else format(r['check_mib'], '.0f')} | "
+                    f"{', '.join(r['blocks'])} | "
                     f"{r['verdict']} |")
     ok = sum(r.get("verdict") == "VERIFIED" for r in rows)
     head += ["", f"**{ok} of {len(rows)}** rows get a certificate that checks VERIFIED."]
