@@ -18,6 +18,7 @@ from dataclasses import dataclass, field
 from itertools import chain
 from fractions import Fraction
 from functools import lru_cache
+from typing import Callable
 from math import gcd, lcm
 from operator import mul
 from pathlib import Path
@@ -42,6 +43,18 @@ class Report:
     obligations: list[tuple[str, str, str]] = field(default_factory=list)
     verdict: str = UNKNOWN
     error: str = ""
+    # Called with each obligation's line as soon as it is decided (``surecost check`` prints
+    # them as it goes: a large certificate takes minutes).
+    echo: Callable[[str], None] | None = field(default=None, repr=False, compare=False)
+
+    def add(self, item: tuple[str, str, str]) -> None:
+        self.obligations.append(item)
+        if self.echo is not None:
+            self.echo(self._line(*item))
+
+    @staticmethod
+    def _line(name: str, status: str, why: str) -> str:
+        return f"c {name}: {status}" + (f": {why}" if why else "")
 
     @property
     def exit_code(self) -> int:
@@ -49,8 +62,8 @@ class Report:
 
     def lines(self) -> list[str]:
         out = []
-        for name, status, why in self.obligations:
-            out.append(f"c {name}: {status}" + (f": {why}" if why else ""))
+        for item in self.obligations:
+            out.append(self._line(*item))
         if self.error:
             out.append(f"c error: {self.error}")
         return out + [f"s {self.verdict}"]
@@ -112,8 +125,9 @@ def value(text: str):
     return INF if text == INF else Fraction(text)
 
 
-def check_files(model_path, cert_path, constants: str | None = None) -> Report:
-    """Check the certificate at ``cert_path`` against the model file at ``model_path``."""
+def check_files(model_path, cert_path, constants: str | None = None, echo=None) -> Report:
+    """Check the certificate at ``cert_path`` against the model file at ``model_path``
+    (``echo``: called with each obligation's line when it is decided)."""
     try:
         with _no_gc():
             cert = json.loads(Path(cert_path).read_text())
@@ -137,10 +151,11 @@ def check_files(model_path, cert_path, constants: str | None = None) -> Report:
         given = parse_constants(constants)
     except Exception as e:  # ModelError: a bad -c is bad input
         return Report(error=str(e))
-    return check(cert, data, build, given)
+    return check(cert, data, build, given, echo=echo)
 
 
-def check(cert, model_bytes: bytes, build, given_constants: dict | None = None) -> Report:
+def check(cert, model_bytes: bytes, build, given_constants: dict | None = None,
+          echo=None) -> Report:
     """Check ``cert`` (parsed JSON) for the model whose file content is ``model_bytes``.
 
     ``build(constants)`` returns the :class:`Problem` (load_model + make_problem); it may
@@ -152,7 +167,9 @@ def check(cert, model_bytes: bytes, build, given_constants: dict | None = None) 
     with _no_gc():
         bounds = "subsolution" in cert or "fsc" in cert
         cls = _bounds_checker() if bounds else _PaperChecker
-        return cls(cert, model_bytes, build, given_constants or {}).run()
+        checker = cls(cert, model_bytes, build, given_constants or {})
+        checker.report.echo = echo
+        return checker.run()
 
 
 @contextmanager
@@ -202,22 +219,22 @@ class _PaperChecker(StateWinMixin):
         failed = False
         for name in names:
             if failed:
-                self.report.obligations.append((name, "skipped", "an earlier obligation failed"))
+                self.report.add((name, "skipped", "an earlier obligation failed"))
                 continue
             try:
                 getattr(self, "ob_" + name.replace("-", "_"))()
-                self.report.obligations.append((name, "ok", ""))
+                self.report.add((name, "ok", ""))
             except self.FAILED as e:
-                self.report.obligations.append((name, "FAILED", str(e)))
+                self.report.add((name, "FAILED", str(e)))
                 failed = True
             except BadInput as e:
-                self.report.obligations.append((name, "FAILED", str(e)))
+                self.report.add((name, "FAILED", str(e)))
                 self.report.error = str(e)
                 self.report.verdict = UNKNOWN
                 return self._finish(names, len(self.report.obligations))
             except (KeyError, IndexError, ValueError, TypeError, ZeroDivisionError) as e:
                 # Fail closed: a dangling reference is a malformed claim, never VERIFIED.
-                self.report.obligations.append(
+                self.report.add(
                     (name, "FAILED", f"malformed evidence ({type(e).__name__}: {e})"))
                 failed = True
         self.report.verdict = NOT_VERIFIED if failed else VERIFIED
@@ -225,7 +242,7 @@ class _PaperChecker(StateWinMixin):
 
     def _finish(self, names, done):
         for name in names[done:]:
-            self.report.obligations.append((name, "skipped", "bad input"))
+            self.report.add((name, "skipped", "bad input"))
         return self.report
 
     def sname(self, s: int) -> str:
@@ -933,6 +950,11 @@ def _canon(b: dict) -> tuple:
 
 def main(model: str, cert: str, constants: str | None, as_json: bool) -> int:
     """Print the report (lines or JSON) and return the exit code of its verdict."""
-    rep = check_files(model, cert, constants)
-    print(json.dumps(rep.as_json(), indent=2) if as_json else "\n".join(rep.lines()))
+    if as_json:
+        rep = check_files(model, cert, constants)
+        print(json.dumps(rep.as_json(), indent=2))
+        return rep.exit_code
+    rep = check_files(model, cert, constants, echo=lambda line: print(line, flush=True))
+    lines = rep.lines()
+    print("\n".join(lines[len(rep.obligations) if rep.echo else 0:]))
     return rep.exit_code

@@ -700,3 +700,25 @@ def test_point_check_keeps_caches_per_point_and_support():
     assert ck.run().verdict == VERIFIED, ck.report.lines()
     n_act = len(problem.actions)
     assert sizes and sizes[0][0] <= n_act and sizes[0][1] <= n_act, (sizes, n_act)
+
+
+def test_check_prints_each_obligation_as_it_is_decided(tmp_path, capsys):
+    """``surecost check`` prints an obligation's line when it is decided (a large
+    certificate takes minutes), each line once, then the verdict; --json is one object."""
+    from surecost.checker.check import check_files, main
+
+    cert, problem = bounds_cert("robot_ran")
+    path = tmp_path / "c.json"
+    path.write_text(json.dumps(cert))
+    seen = []
+    rep = check_files(_path("robot_ran"), path, None, echo=seen.append)
+    assert rep.verdict == VERIFIED and seen == rep.lines()[:-1] and len(seen) > 5, seen
+    bad = copy.deepcopy(cert)
+    bad["claim"]["lower"] = _bump(cert["claim"]["lower"], Fraction(1, 10))
+    path.write_text(json.dumps(bad))
+    assert main(str(_path("robot_ran")), str(path), None, False) == 1
+    out = capsys.readouterr().out.splitlines()
+    rep = check_files(_path("robot_ran"), path, None)
+    assert out == rep.lines() and out[-1] == "s NOT VERIFIED", out
+    assert main(str(_path("robot_ran")), str(path), None, True) == 1
+    assert json.loads(capsys.readouterr().out)["verdict"] == "NOT VERIFIED"
