@@ -331,12 +331,21 @@ def state_win_certificate(problem, model_path, constants, win, result=None, epsi
     return cert
 
 
-def _weights(b: dict, cidx: dict[int, int]) -> list[list[int]]:
-    """Return the canonical integer vector [[state-table index, weight], …] of a belief."""
-    den = lcm(*(Fraction(p).denominator for p in b.values()))
-    ws = {cidx[s]: int(Fraction(p) * den) for s, p in b.items() if p}
+def _int_weights(b: dict) -> dict[int, int]:
+    """Return {state: w(s)} with gcd 1 and b = w/Σw (integers, no Fraction arithmetic)."""
+    fs = [(s, Fraction(p)) for s, p in b.items() if p]
+    den = lcm(*(p.denominator for _, p in fs))
+    ws = {s: p.numerator * (den // p.denominator) for s, p in fs}
     g = gcd(*ws.values())
-    return [[j, k // g] for j, k in sorted(ws.items())]
+    return {s: k // g for s, k in ws.items()} if g != 1 else ws
+
+
+def _weights(b: dict, cidx: dict[int, int], ws: dict[int, int] | None = None
+             ) -> list[list[int]]:
+    """Return the canonical integer vector [[state-table index, weight], …] of a belief
+    (``ws``: its :func:`_int_weights`, when already computed)."""
+    ws = _int_weights(b) if ws is None else ws
+    return sorted([cidx[s], k] for s, k in ws.items())
 
 
 def subsolution_block(problem, sub, cidx: dict[int, int] | None = None) -> dict:
@@ -350,14 +359,25 @@ def subsolution_block(problem, sub, cidx: dict[int, int] | None = None) -> dict:
     cidx = cidx or {}
     # A point with v ≤ Lc(b) never lifts the sawtooth: dropping it changes nothing else
     # (a witness naming it values its successor by Lc, which that point's term cannot beat).
-    keep = [i for i, (b, v) in enumerate(sub.points) if v > sub.corner_value(b)]
+    # In integers: b = w/Σw, corners c(s) = ci(s)/cm, so v > Lc(b) iff v·Σw·cm > Σ w·ci.
+    cm = lcm(1, *(Fraction(v).denominator for v in sub.corners.values()))
+    ci = {s: int(Fraction(v) * cm) for s, v in sub.corners.items()}
+    weights, keep = {}, []
+    for i, (b, v) in enumerate(sub.points):
+        w = weights[i] = _int_weights(b)
+        v = Fraction(v)
+        if v.numerator * sum(w.values()) * cm > v.denominator * sum(
+                k * ci.get(s, 0) for s, k in w.items()):
+            keep.append(i)
+        else:
+            del weights[i]
     new = {i: k for k, i in enumerate(keep)}
     wit = getattr(sub, "witness", None)
     out = []
     for i in keep:
         b, v = sub.points[i]
         if all(s in cidx for s, pr in b.items() if pr):
-            pt = {"belief": _weights(b, cidx), "value": q(v)}
+            pt = {"belief": _weights(b, cidx, weights[i]), "value": q(v)}
         else:
             pt = {"belief": {name(s): q(pr) for s, pr in sorted(b.items()) if pr},
                   "value": q(v)}
@@ -582,9 +602,13 @@ def write_certificate(path, problem, model_path, constants, result, epsilon=None
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
                                dir=str(path.parent) or ".")
     try:
+        # json.dumps, not json.dump: dump streams through the pure-Python encoder, dumps
+        # uses the C one (4x faster on a large certificate; the text is its size in memory).
+        text = json.dumps(cert, separators=(",", ":"), ensure_ascii=False)
         with os.fdopen(fd, "w") as f:
-            json.dump(cert, f, separators=(",", ":"), ensure_ascii=False)
+            f.write(text)
             f.write("\n")
+        del text
         os.replace(tmp, path)
     except BaseException:
         try:

@@ -722,3 +722,27 @@ def test_check_prints_each_obligation_as_it_is_decided(tmp_path, capsys):
     assert out == rep.lines() and out[-1] == "s NOT VERIFIED", out
     assert main(str(_path("robot_ran")), str(path), None, True) == 1
     assert json.loads(capsys.readouterr().out)["verdict"] == "NOT VERIFIED"
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.tuples(st.dictionaries(st.integers(0, 5), st.integers(1, 9), min_size=1),
+                          st.fractions(0, 20, max_denominator=50)), min_size=1, max_size=8),
+       st.dictionaries(st.integers(0, 5), st.fractions(0, 20, max_denominator=50)))
+def test_written_points_are_those_above_the_corners(raw, corners):
+    """The writer keeps exactly the points with v > Lc(b) (its integer test against the
+    exact Fraction one), and writes each belief as its canonical weight vector."""
+    from surecost.symbolic.certificate import subsolution_block
+
+    points = []
+    for w, v in raw:
+        tot = sum(w.values())
+        points.append(({s: Fraction(k, tot) for s, k in w.items()}, v))
+    sub = SubSolution(corners=corners, points=points)
+    problem = SimpleNamespace(state_name=lambda s: f"s{s}", actions=[], obs_names=[])
+    got = subsolution_block(problem, sub, {s: s for s in range(6)})["points"]
+    want = [(b, v) for b, v in points if v > sub.corner_value(b)]
+    assert [Fraction(p["value"]) for p in got] == [v for _, v in want], (got, want)
+    for p, (b, _) in zip(got, want):
+        tot = sum(k for _, k in p["belief"])
+        assert {j: Fraction(k, tot) for j, k in p["belief"]} == b
+        assert gcd(*(k for _, k in p["belief"])) == 1
