@@ -217,6 +217,20 @@ def _consistent(res: SolveResult) -> SolveResult:
     return res
 
 
+def _bounds_strategy(res):
+    """The strategy achieving a ``--method bounds`` upper bound: the FSC, or σ*_k when the
+    upper bound is its value (None when the upper bound is ∞)."""
+    from surecost.symbolic.evidence import FscStrategy
+
+    fsc = getattr(res, "fsc", None)
+    if fsc is not None and res.upper != math.inf and fsc.upper(res.problem) == res.upper:
+        return FscStrategy(res.problem, fsc)
+    it = res.iteration
+    if it is not None and getattr(it, "upper", None) == res.upper:
+        return it.strategy
+    return None
+
+
 def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
           method: str = "paper", time_limit: float | None = None,
           max_beliefs: int | None = None, max_k: int | None = None, progress=None,
@@ -276,8 +290,10 @@ def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
     if method == "bounds":  # point-based search with FSC / sub-solution evidence (H8)
         from surecost.symbolic.bounds import solve_result
 
-        return _consistent(solve_result(SolveResult, problem, win, eps, mode, time_limit,
-                                        progress, start, base, jobs=jobs))
+        res = solve_result(SolveResult, problem, win, eps, mode, time_limit, progress, start,
+                           base, jobs=jobs)
+        res.strategy = _bounds_strategy(res)
+        return _consistent(res)
     t0 = time.monotonic()
     try:  # a state-level Win (statewin.py) comes fast; the pair chain may be huge
         chain = solve_chain(problem, win,

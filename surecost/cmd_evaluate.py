@@ -63,10 +63,13 @@ def run(args) -> int:
     problem = make_problem(model, prop, allow_negative=True)
     text = args.strategy
     path = Path(text)
-    if text.lower().endswith(".json") or (text.strip().startswith("{")):
-        if text.strip().startswith("{"):
+    # A file (any name: `solve --strategy` writes where it is told) or inline JSON is a
+    # JSON strategy; anything else is a word of actions.
+    is_file = path.is_file()
+    if is_file or text.lower().endswith(".json") or text.strip().startswith("{"):
+        if text.strip().startswith("{") and not is_file:
             raw = text
-        elif path.exists():
+        elif is_file:
             raw = path.read_text()
         else:
             raise ModelError("no such file", text)

@@ -31,6 +31,10 @@ action and following the child of the observation seen. ``"sigma_allow"`` means:
 now on play uniformly among ``sigma_allow[support].actions`` of the current belief
 support (updating the support with each observation). A ``"stationary"`` strategy (the
 reachable belief MDP was finite and solved exactly) never leaves the node graph.
+With ``--method bounds`` the strategy is the one behind the upper bound: usually the
+finite-state controller (``"kind": "fsc"``, ``evidence.FscStrategy``: nodes without
+beliefs, ``"depth": null``, every child a node id, plus ``"upper"``, the certified value),
+else σ*_k as above; ``surecost evaluate`` plays either exactly.
 With ``--props`` the i-th property's strategy goes to ``FILE`` with ``.i`` before the
 suffix.
 """
@@ -152,6 +156,10 @@ def run(args) -> int:
         if args.strategy and res.strategy is not None:
             path = _strategy_path(args.strategy, i, len(props))
             path.write_text(json.dumps(res.strategy.to_json(), indent=1) + "\n")
+        elif args.strategy:  # asked for, but nothing achieves a finite upper bound here
+            print(f"surecost: warning: no strategy written for {shown}: "
+                  + ("no strategy reaches the target almost surely" if res.upper == math.inf
+                     else "the upper bound's strategy has no JSON form"), file=sys.stderr)
         if getattr(args, "cert", None):
             from surecost.symbolic import certificate
 

@@ -176,7 +176,8 @@ class JsonStrategy:
                     if ch["observation"] not in zid:
                         raise ModelError(f"unknown observation {ch['observation']!r}",
                                          "STRATEGY")
-                    kids[zid[ch["observation"]]] = self._next(ch["next"], ch["belief"], state)
+                    kids[zid[ch["observation"]]] = self._next(ch["next"], ch.get("belief"),
+                                                              state)
                 self.nodes[nd["id"]] = (aid[nd["action"]], kids)
             self.allow = {}
             for e in d.get("sigma_allow", []):
@@ -195,6 +196,8 @@ class JsonStrategy:
         if nxt == "target":
             return "target"
         if nxt == "sigma_allow":
+            if not belief:
+                raise ModelError("a \"sigma_allow\" child needs its belief", "STRATEGY")
             return ("allow", frozenset(state(n) for n in belief))
         return nxt
 
@@ -230,8 +233,9 @@ class JsonStrategy:
         return kids[z]
 
     def describe(self) -> str:
-        return (f"a JSON strategy ({self.data.get('kind', '?')}, {len(self.nodes)} nodes, "
-                f"k={self.data.get('k')})")
+        k = self.data.get("k")
+        return (f"a JSON strategy ({self.data.get('kind', '?')}, {len(self.nodes)} nodes"
+                + ("" if k is None else f", k={k}") + ")")
 
 
 # ------------------------------------------------------------------- the product chain

@@ -75,6 +75,45 @@ def test_solve_strategy_json_evaluates_to_solve_upper(name, reward, max_k):
     assert ev.value == res.upper, (ev.value, res.upper)
 
 
+@pytest.mark.parametrize("name,reward,limit", [
+    ("cheese_small.prism", "unit", None),     # finite belief MDP: the exact stationary FSC
+    ("grid4x3.prism", "unit", 2.0),           # a searched FSC, value rounded up to dyadics
+    ("robot_ran.prism", "turn2", None),
+])
+def test_bounds_strategy_is_the_fsc_and_evaluates_within_the_bounds(name, reward, limit):
+    """--method bounds --strategy writes the controller behind the upper bound: played on
+    the product chain its exact value lies in [lower, upper] (= upper when exact)."""
+    model = load_model(MODELS / name)
+    prop = Property("rmin", frozenset(model.labels["goal"]), reward=reward)
+    res = api.solve(model, prop, epsilon=Fraction(1, 100), method="bounds", time_limit=limit)
+    assert res.strategy is not None
+    data = json.loads(json.dumps(res.strategy.to_json()))
+    problem = make_problem(model, prop)
+    ev = evaluate(problem, JsonStrategy(problem, data))
+    assert ev.probability == 1
+    assert res.lower <= ev.value <= res.upper, (res.lower, ev.value, res.upper)
+    if res.lower == res.upper:
+        assert ev.value == res.upper
+    if data["kind"] == "fsc":
+        assert Fraction(data["upper"]) == res.upper
+
+
+def test_cli_bounds_strategy_file_any_name(tmp_path):
+    """``solve --strategy S`` writes the FSC whatever S is called, and ``evaluate`` reads a
+    file of any name as a JSON strategy."""
+    path, strat = MODELS / "cheese_small.prism", tmp_path / "s.strat"
+    run = [sys.executable, "-m", "surecost"]
+    prop = ["--prop", 'R{"unit"}min=? [F "goal"]']
+    r = subprocess.run(run + ["solve", str(path), *prop, "--method", "bounds", "-q", "--json",
+                              "--strategy", str(strat)], capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    upper = json.loads(r.stdout)["upper"]
+    r = subprocess.run(run + ["evaluate", str(path), str(strat), *prop, "--json"],
+                       capture_output=True, text=True)
+    assert r.returncode == 0, r.stderr
+    assert json.loads(r.stdout)["value"] == upper, (r.stdout, upper)
+
+
 def test_cli_word_and_json(tmp_path):
     path = MODELS / "fig3.prism"
     r = subprocess.run([sys.executable, "-m", "surecost", "evaluate", str(path), "(b)^omega",
