@@ -108,6 +108,11 @@ def _table(res) -> str:
 
 class _Progress(ProgressLine):
 
+    def note(self, msg: str) -> None:
+        """A one-off message (e.g. what Ctrl-C does now), shown even with progress off."""
+        self.done()
+        print(f"surecost: {msg}", file=sys.stderr, flush=True)
+
     def __call__(self, st) -> None:
         if not self.enabled:
             return

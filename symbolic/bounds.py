@@ -2451,11 +2451,35 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                     break
     except KeyboardInterrupt:
         reason = "interrupted"
+        _certify_on_interrupt(progress, stop_pool, certify)
     finally:
         stop_pool(False)
     crit = _crit(epsilon, mode, best_lower, best_upper)
     return BoundsResult(best_lower, best_upper, best_fsc, best_sub, history, crit is not None,
                         crit, reason if crit is None else "criterion met", search.trials, stats)
+
+
+INTERRUPT_CHECK_S = 60.0  # Ctrl-C: the exact checks of what was found get this long
+
+
+def _certify_on_interrupt(progress, stop_pool, certify) -> None:
+    """Ctrl-C during the search: certify what it found since the last check (a chunk
+    without a time limit can be minutes of search), within INTERRUPT_CHECK_S seconds; a
+    second Ctrl-C stops at once. The checks are exact, so whatever state the interrupt
+    left the float search in, only what passes them is claimed; a check that fails to
+    run leaves the bounds certified before."""
+    note = getattr(progress, "note", None)
+    try:
+        if note is not None:
+            note("interrupted: certifying the bounds found so far "
+                 f"(at most {INTERRUPT_CHECK_S:g} s; Ctrl-C again to stop now)")
+        stop_pool(True)
+        t = time.monotonic()
+        certify(t + INTERRUPT_CHECK_S / 3, t + INTERRUPT_CHECK_S)
+    except KeyboardInterrupt:
+        pass
+    except Exception:  # noqa: BLE001  (an interrupted search may be mid-update: keep the last bounds)
+        pass
 
 
 def solve_result(result_cls, problem, win, eps: Fraction, mode: str, time_limit, progress,

@@ -105,6 +105,31 @@ def test_slow_certification_still_ends_by_the_time_limit(rs44, monkeypatch):
     assert any(n > 0 for n, _ in calls)
 
 
+def test_ctrl_c_in_the_search_certifies_what_it_found(rs44):
+    """Ctrl-C inside a search chunk (no time limit: the first chunk is 20 s) certifies the
+    points and nodes found since the last check instead of dropping them; the bounds are
+    sound (exact checks) and a note says what is happening."""
+    p, w = rs44
+    seen, notes = [], []
+
+    class Prog:
+        def __call__(self, st):
+            seen.append(st)
+            if not st.certified and st.seconds > 2.0:
+                raise KeyboardInterrupt  # as if Ctrl-C came in the search
+
+        def note(self, msg):
+            notes.append(msg)
+
+    r = B.bounds(p, w, F(1, 10**6), "mult", progress=Prog())
+    assert r.reason == "interrupted" and notes and "certifying" in notes[0], (r.reason, notes)
+    first = max(st.lower for st in seen if st.certified and st.seconds < 2.0)
+    assert r.lower > first, (r.lower, first)  # the interrupted chunk's points count
+    _lower_holds(p, w, r)
+    if r.fsc is not None:
+        assert check_fsc(p, r.fsc) == r.upper
+
+
 def _lower_holds(problem, win, r):
     """The certified lower bound's evidence: witness checks at the points (linear, exact;
     the full sawtooth check is quadratic in the points) and the corner inequalities."""
