@@ -518,14 +518,21 @@ class _PointRows:
         """Those of the rows rr (None: all) whose support lies inside the support of at
         least one of the beliefs with complement bits ``nms`` (one row of words each);
         the others have λ = 0 for all of them."""
-        if rr is None:
-            rr = np.arange(self.n)
-        mk = self.mask[rr]
-        if self.w == 1:
-            ok = (mk[None, :, 0] & nms[:, :1]) == 0
+        mk = self.mask[: self.n] if rr is None else self.mask[rr]
+        # the bits of a row off a belief's support, OR-ed word by word (2-D temporaries
+        # only: a (beliefs x rows x words) one reduced by .any was ~15 % of the search)
+        if len(nms) == 1:
+            nm = nms[0]
+            bad = mk[:, 0] & nm[0]
+            for k in range(1, self.w):
+                bad |= mk[:, k] & nm[k]
         else:
-            ok = ~((mk[None, :, :] & nms[:, None, :]) != 0).any(axis=2)
-        return rr[ok[0]] if len(nms) == 1 else rr[ok.any(axis=0)]
+            bad = mk[None, :, 0] & nms[:, :1]
+            for k in range(1, self.w):
+                bad |= mk[None, :, k] & nms[:, k:k + 1]
+            bad = bad.min(axis=0)  # 0 where the row lies inside some belief's support
+        ok = bad == 0
+        return np.flatnonzero(ok) if rr is None else rr[ok]
 
     def _full(self, X: np.ndarray, S: np.ndarray, rr: np.ndarray, buf: "_Scratch"):
         """The lifts λ_r(b)·δ_r of beliefs X (one per row) at rows rr, whose supports lie

@@ -171,9 +171,10 @@ class _ClassPoints:
         from .bounds import support_bits
 
         nm = ~support_bits(pz, self.w)
-        if self.w == 1:
-            return np.flatnonzero((self.mask[:, 0] & nm[0]) == 0)
-        return np.flatnonzero(~((self.mask & nm[None, :]) != 0).any(axis=1))
+        bad = self.mask[:, 0] & nm[0]
+        for k in range(1, self.w):
+            bad |= self.mask[:, k] & nm[k]
+        return np.flatnonzero(bad == 0)
 
 
 def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,

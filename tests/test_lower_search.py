@@ -451,3 +451,41 @@ def test_successor_plan_cache_gives_the_uncached_children():
                     assert np.array_equal(k.x, x)
                     assert k.u == frozenset(m.cls[z2][idx].tolist())
             assert m.plan(b.z, b.u, b.idx, a) is m.plan(b.z, b.u, b.idx.copy(), a)
+
+
+@settings(max_examples=60, deadline=None)
+@given(hst.sampled_from([5, 64, 70, 150]), hst.integers(1, 40), hst.integers(1, 6),
+       hst.integers(0, 2**32 - 1), hst.booleans())
+def test_within_keeps_exactly_the_rows_inside_some_support(d, nrows, nb, seed, sub):
+    """_PointRows.within / lowercert's within (word-by-word masks, several words when
+    d > 64) against the set definition: row r is kept iff supp(r) ⊆ supp(b) for some b."""
+    rng = np.random.default_rng(seed)
+    pr = B._PointRows(d)
+    supps = []
+    for _ in range(nrows):
+        idx = np.flatnonzero(rng.random(d) < rng.choice([0.05, 0.3, 0.9]))
+        if not len(idx):
+            idx = np.array([int(rng.integers(d))])
+        x = np.zeros(d)
+        x[idx] = rng.random(len(idx)) + 0.1
+        x /= x.sum()
+        pr.add(x, idx, 1.0)
+        supps.append(set(idx.tolist()))
+    bels = []
+    for _ in range(nb):
+        if supps and rng.random() < 0.5:  # often a superset of some row
+            s = set(supps[int(rng.integers(nrows))]) | set(
+                np.flatnonzero(rng.random(d) < 0.3).tolist())
+        else:
+            s = set(np.flatnonzero(rng.random(d) < 0.7).tolist()) or {0}
+        bels.append(s)
+    nms = np.array([~B.support_bits(np.array(sorted(s)), pr.w) for s in bels])
+    rr = np.sort(rng.choice(nrows, size=max(1, nrows // 2), replace=False)) if sub else None
+    cand = range(nrows) if rr is None else rr.tolist()
+    want = [r for r in cand if any(supps[r] <= s for s in bels)]
+    assert pr.within(rr, nms).tolist() == want
+    cp = LC._ClassPoints(list(range(nrows)), [(sorted(s), [1.0] * len(s)) for s in supps],
+                         [1.0] * nrows, d)
+    for s in bels:
+        assert cp.within(np.array(sorted(s))).tolist() == [
+            r for r in range(nrows) if supps[r] <= s]
