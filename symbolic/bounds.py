@@ -89,6 +89,7 @@ ANCHOR = True  # build the belief-anchor bottom controller (stage 1); False: A/B
 # 20 s: QMDP actions on breadth-first anchors 282, these 37; QMDP actions loop there)
 ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40}
 _BIG = 1e300
+IMPROVE_SHARE = 0.5  # policy iteration after a search chunk: this share of its time
 
 
 @dataclass
@@ -2149,6 +2150,18 @@ def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stat
                                 **{k: v for k, v in ctl.stats.items() if k != "seconds"}})
 
 
+def _improve_share(share: float, ist: dict) -> float:
+    """The next share of a chunk's time for ``improve_fsc`` after a call with stats
+    ``ist``: a call that took over a second and changed no node gives the next one a
+    quarter of its share (down to IMPROVE_SHARE/64; on RockSample[5,7] every call changed
+    nothing, 11 % of a 120 s run); one that changed nodes restores IMPROVE_SHARE."""
+    if ist.get("changed"):
+        return IMPROVE_SHARE
+    if ist.get("seconds", 0.0) > 1.0:
+        return max(IMPROVE_SHARE / 64, 0.25 * share)
+    return share
+
+
 def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: float | None = None,
            progress=None, start: float | None = None, closure: bool = True,
            closure_beliefs: int = 20000, max_depth: int = 250, jobs: int = 1) -> BoundsResult:
@@ -2380,6 +2393,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
 
     goal = 0.5
     chunk = 20.0
+    imp_share = IMPROVE_SHARE  # of a chunk's time for improve_fsc after it
     lower_done = False  # with a time limit: the last lower check has been made
     try:
         while True:
@@ -2436,12 +2450,14 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             # policy iteration on the search nodes: half the chunk's time, and at most
             # half of what is left once the certification is paid for
             t1 = time.monotonic()
-            idl = t1 + 0.5 * max(0.0, sdl - now)
+            idl = t1 + imp_share * max(0.0, sdl - now)
             if deadline is not None:
                 idl = min(idl, t1 + 0.5 * max(0.0, deadline - t1 - est_upper() - (
                     0.0 if lower_done else est_lower())))
-            stats.setdefault("improve", []).append(
-                improve_fsc(m, win, upper, search.roots, idl))
+            ist = improve_fsc(m, win, upper, search.roots, idl)
+            ist["seconds"] = round(time.monotonic() - t1, 3)
+            stats.setdefault("improve", []).append(ist)
+            imp_share = _improve_share(imp_share, ist)
             if deadline is None:
                 t2 = time.monotonic()
                 cd = t2 + max(30.0, chunk / 2)

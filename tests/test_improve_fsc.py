@@ -92,3 +92,16 @@ def test_bounds_grid_with_improvement_still_checks():
     win = _win(p)
     r = B.bounds(p, win, F(1, 50), "mult", time_limit=4, closure=False)
     assert r.fsc is not None and check_fsc(p, r.fsc) == r.upper
+
+
+def test_improve_share_backs_off_after_fruitless_calls_and_recovers():
+    """bounds' budget for improve_fsc: a fruitless call of over a second quarters the next
+    share (floor IMPROVE_SHARE/64), a short fruitless one keeps it, a fruitful one resets."""
+    s0 = B.IMPROVE_SHARE
+    s = B._improve_share(s0, {"changed": 0, "seconds": 3.0})
+    assert s == 0.25 * s0
+    assert B._improve_share(s, {"changed": 0, "seconds": 0.2}) == s
+    for _ in range(10):
+        s = B._improve_share(s, {"changed": 0, "seconds": 2.0})
+    assert s == s0 / 64
+    assert B._improve_share(s, {"changed": 3, "seconds": 2.0}) == s0
