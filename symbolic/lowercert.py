@@ -54,6 +54,7 @@ import math
 import time
 from fractions import Fraction
 from math import gcd, lcm
+from operator import mul
 
 import numpy as np
 
@@ -356,6 +357,24 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             got = succ_corner[(s, a)] = Q * D * im.cost[s][a] + Lsc * acc
         return got
 
+    # per (class, action): corner_row over the class's states by position, so a point's
+    # corner term is one C-level sum of products (a Python loop with a call per state was
+    # ~13 % of a check on RockSample[5,7]); kept on ``lower`` for the next check (same Q, qc)
+    cvs = getattr(lower, "_cvecs", None)
+    if cvs is None or cvs[0] != Q or cvs[1] != qc:
+        cvs = (Q, qc, {})
+    cvec = cvs[2]
+    trans = im.trans
+
+    def corner_vec(z, a):
+        got = cvec.get((z, a))
+        if got is None:
+            got = cvec[(z, a)] = [corner_row(s, a) if a in trans[s] else 0
+                                  for s in m.cls[z].tolist()]
+        return got
+
+    ppos: dict = {}  # point -> positions of its states in its class
+
     def step(sts, a, key):
         k = (sts, a)
         f = im._compiled.get(k)
@@ -372,15 +391,18 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         sts = key[0::2]
         mine = {}
         hi = hint[i] or {}
+        ps = ppos.get(i)
+        if ps is None:
+            ps = ppos[i] = pos[list(sts)].tolist()
+        ws = key[1::2]
         for a in point_actions(problem, win, u):
             # the cost and corner terms first, straight from the point's weights:
             # Σ_z L·g_z·Σ_s w'_z(s)·Qcorner(s) = L·Σ_{t ∉ T} u(t)·Qcorner(t) with
             # u(t) = Σ_s w(s)·P(s, a, t); often enough for actions other than the best
             # one, which then need no successor beliefs. Else witness lifts, most
             # probable successor first, until it passes
-            rhs = 0
-            for s, w in wd.items():
-                rhs += w * corner_row(s, a)
+            cv = corner_vec(z, a)
+            rhs = sum(map(mul, ws, [cv[p] for p in ps]))
             if rhs >= lhs:
                 continue
             _, live, _ = step(sts, a, key)
@@ -486,6 +508,7 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
     sub.stats = {"candidates": n, "kept": len(points), "rounds": rounds, "reused": reused}
     try:
         lower._prep = prep
+        lower._cvecs = cvs
         lower._checked = (Q, qc, {P[i][2]: (P[i][4], {k: P[j][2] for k, j in wit[i].items()})
                                   for i in keep})
     except AttributeError:  # a read-only stand-in for _Lower: no memo
