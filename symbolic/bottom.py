@@ -602,12 +602,16 @@ class Timeout(Exception):
     pass
 
 
-def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None):
+def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None,
+              qint: bool = False):
     """Reachable (node, state) pairs of the product chain and its rows (arrays).
 
     Returns (keys sorted, src, dst, qint, qf, exit mask, node_act) or None when an
-    action is not enabled or a successor observation has no next node.
+    action is not enabled or a successor observation has no next node. The integer
+    probabilities D·δ are Python integers (object arrays), or int64 with ``qint``
+    (only when ``kit.intok``: D < 2^62, so they and their row sums ≤ D fit).
     """
+    qint = qint and kit.intok
     n = kit.n
     nz = kit.problem.n_obs
     nn = len(nodes)
@@ -634,7 +638,7 @@ def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None):
             s_idx = sel[own]
             tg = kit.tmask[t]
             s_idx, t, qf, ei = s_idx[~tg], t[~tg], qf[~tg], ei[~tg]
-            qi = kit.Qobj[a][ei] if want_q else ei
+            qi = (kit.Q[a] if qint else kit.Qobj[a])[ei] if want_q else ei
             k = nd[s_idx] * nz + kit.obs[t]
             pos = np.searchsorted(nk, k)
             if len(k) and (pos.max() >= len(nk) or (nk[np.minimum(pos, len(nk) - 1)] != k).any()):
@@ -646,7 +650,8 @@ def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None):
             out_qf.append(qf)
         cat = (lambda xs, dt: np.concatenate(xs) if xs else np.zeros(0, dtype=dt))
         return (cat(out_src, np.int64), cat(out_t, np.int64), cat(out_nd2, np.int64),
-                cat(out_q, object) if want_q else None, cat(out_qf, np.float64))
+                cat(out_q, np.int64 if qint else object) if want_q else None,
+                cat(out_qf, np.float64))
 
     start = np.unique(np.array([nd * n + s for nd, s in init_pairs if not kit.tmask[s]],
                                dtype=np.int64))
@@ -680,9 +685,12 @@ def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None):
         return None
     si, t, nd2, qi, qf = got
     dst = np.searchsorted(keys, nd2 * n + t)
-    qsum = _rowsum(si, qi, len(keys))
+    qsum = _rowsum(si, qi, len(keys), np.int64 if qint else object)
     exitp = (qsum < kit.D).astype(bool)
     return keys, si, dst, qi, qf, exitp, node_act
+
+
+_WRAP = True  # certify_fsc: the int64-residue check when D·X does not fit int64 (A/B, tests)
 
 
 def certify_fsc(problem, m, nodes: list, alpha: list, init: dict, deadline: float | None = None,
@@ -694,6 +702,12 @@ def certify_fsc(problem, m, nodes: list, alpha: list, init: dict, deadline: floa
     (an int) when the check cannot decide (non-finite float values, or the repair
     sweeps do not converge) — the caller may then try the Fraction path. Raises
     :class:`Timeout` past ``deadline``.
+
+    The check D·X(p) ≥ D·c(p)·2^B + Σ_e q_e·X(dst_e) (X the values on the 2^-B grid, q
+    the integers D·δ) runs in int64 when every term fits; when only the inputs fit (a
+    large D: 10^12 on Hallway2, whose products reach 2^80) it runs on int64 *residues*
+    (:func:`_wrap_sweep`: exact modulo 2^64, the float value decides which integer
+    the residue is); else on Python integers.
     """
     kit = kit_of(m)
     n = kit.n
@@ -702,7 +716,8 @@ def certify_fsc(problem, m, nodes: list, alpha: list, init: dict, deadline: floa
         z = problem.obs[bel[0][0]]
         if z in init:
             init_pairs.extend((init[z], s) for s, _ in bel)
-    got = fsc_pairs(kit, nodes, init_pairs, deadline)
+    wrap_ok = _WRAP and kit.intok and kit.cint[0] is not None
+    got = fsc_pairs(kit, nodes, init_pairs, deadline, qint=wrap_ok)
     if got is None:
         return False
     keys, src, dst, qi, qf, exitp, node_act = got
@@ -725,16 +740,21 @@ def certify_fsc(problem, m, nodes: list, alpha: list, init: dict, deadline: floa
     act = node_act[nd]
     D = kit.D
     b = bits
-    # int64 when D·max X + max Cd·2^B stays well below 2^62, else Python integers
+    # int64 when D·max X + max Cd·2^B stays well below 2^62, else int64 residues when X
+    # fits 2^52 (_wrap_sweep), else Python integers
+    fits = top * (1 << b) < 2.0 ** 52
     small = (kit.intok and (D * (math.ceil(top * 1.01 + 2) << b) + (kit.maxc << b)) < _LIM // 4
-             and top * (1 << b) < 2.0 ** 52)
-    dt = np.int64 if small else object
+             and fits)
+    wrap = wrap_ok and fits and not small
+    dt = np.int64 if small or wrap else object
+    if (small or wrap) != (qi.dtype == np.int64):
+        qi = qi.astype(dt)
     cint = np.zeros(N, dtype=dt)
     for a in np.unique(act):
         sel = act == a
-        cint[sel] = (kit.cint[a] if small else kit.cobj[a])[st[sel]]
+        cint[sel] = (kit.cint[a] if small or wrap else kit.cobj[a])[st[sel]]
     Xf = np.ceil((af * (1 + 1e-7) + 1e-7) * float(1 << b))
-    if small:
+    if small or wrap:
         X = Xf.astype(np.int64)
         q = qi.astype(np.int64)
     else:
@@ -743,24 +763,90 @@ def certify_fsc(problem, m, nodes: list, alpha: list, init: dict, deadline: floa
         q = qi
     perm = np.argsort(src, kind="stable")
     s_src, s_dst, s_q = src[perm], dst[perm], q[perm]
-    cb = cint * (1 << b)
-    for _ in range(sweeps):
-        if deadline is not None and time.monotonic() > deadline:
-            raise Timeout
-        rhs = cb + _rowsum(s_src, s_q * X[s_dst], N, dt)
-        viol = np.asarray(D * X < rhs, dtype=bool)
-        if not viol.any():
-            break
-        X[viol] = -((-rhs[viol]) // D)
-        if small and int(X.max()) * D + (kit.maxc << b) >= _LIM // 2:
+    if wrap:
+        X = _wrap_sweep(s_src, s_dst, s_q, cint, X, D, b, sweeps, deadline)
+        if X is None:
             return N
     else:
-        return N
+        cb = cint * (1 << b)
+        for _ in range(sweeps):
+            if deadline is not None and time.monotonic() > deadline:
+                raise Timeout
+            rhs = cb + _rowsum(s_src, s_q * X[s_dst], N, dt)
+            viol = np.asarray(D * X < rhs, dtype=bool)
+            if not viol.any():
+                break
+            X[viol] = -((-rhs[viol]) // D)
+            if small and int(X.max()) * D + (kit.maxc << b) >= _LIM // 2:
+                return N
+        else:
+            return N
     den = 1 << b
     vals = {}
     for k, xv in zip(keys.tolist(), X.tolist()):
         vals[(k // n, k % n)] = Fraction(xv, den)
     return vals
+
+
+def _wrap_sweep(s_src, s_dst, s_q, cint, X, D: int, b: int, sweeps: int, deadline):
+    """The repair sweeps of :func:`certify_fsc` on int64 residues: X (int64, < 2^52) is
+    raised until D·X(p) ≥ rhs(p) = cint(p)·2^b + Σ_{e: src_e = p} q_e·X(dst_e) holds at
+    every pair p exactly; returns X, or None when the sweeps do not converge or the values
+    leave the range.
+
+    Exact although the terms exceed int64: the int64 arithmetic (wrapping) gives
+    d = D·X − rhs exactly modulo 2^64, and the same sum in float64 gives d up to an error
+    ε ≤ (k + 8)·2^-50·M, M = D·X + rhs (every term ≥ 0; k the most terms of a row; each
+    product and sum rounds by at most 2^-53 relative). With ε < 2^61: when the float
+    |d̃| < 2^61, |d| < 2^62, so d is the residue read as a signed int64; else d has the
+    sign of d̃. Violated pairs are raised to ⌈rhs/D⌉ = X − ⌊d/D⌋ (d exact), or, for d
+    known only by its sign, by Python-integer arithmetic on their rows."""
+    N = len(X)
+    if N == 0:
+        return X
+    cnt = np.bincount(s_src, minlength=N)
+    k = int(cnt.max()) if len(cnt) else 0
+    has = np.nonzero(cnt)[0]
+    st = np.concatenate([[0], np.cumsum(cnt[has])[:-1]]).astype(np.int64)
+    qf = s_q.astype(np.float64)
+    cbf = cint.astype(np.float64) * float(1 << b)
+    with np.errstate(over="ignore"):
+        cb = cint * np.int64(1 << b)  # (wraps: residues)
+    Df = float(D)
+    big = 2.0 ** 61
+    for _ in range(sweeps):
+        if deadline is not None and time.monotonic() > deadline:
+            raise Timeout
+        Xd = X[s_dst]
+        S = np.zeros(N, dtype=np.int64)
+        Sf = np.zeros(N)
+        with np.errstate(over="ignore"):
+            if len(s_src):
+                S[has] = np.add.reduceat(s_q * Xd, st)
+                Sf[has] = np.add.reduceat(qf * Xd.astype(np.float64), st)
+            d = np.int64(D) * X - cb - S
+        Xf = X.astype(np.float64)
+        df = Df * Xf - cbf - Sf
+        M = Df * Xf + cbf + Sf
+        if not (float(M.max()) * (k + 8) * 2.0 ** -50 < big):
+            return None  # the float value could not tell the residue's integer
+        known = np.abs(df) < big
+        viol = np.where(known, d < 0, df < 0)
+        if not viol.any():
+            return X
+        kn = np.nonzero(viol & known)[0]
+        X[kn] = X[kn] - (d[kn] // np.int64(D))
+        far = np.nonzero(viol & ~known)[0]
+        for p in far.tolist():  # rows far below: exact Python integers
+            lo = int(np.searchsorted(s_src, p))
+            hi = lo + int(cnt[p])
+            r = int(cint[p]) << b
+            r += sum(int(qq) * int(xx) for qq, xx in zip(s_q[lo:hi].tolist(),
+                                                         X[s_dst[lo:hi]].tolist()))
+            X[p] = -((-r) // D)
+        if int(X.max()) >= 1 << 52:
+            return None
+    return None
 
 
 # ---------------------------------------------------------------------------------------

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 from hypothesis import HealthCheck, assume, given, settings
+from hypothesis import strategies as st
 
 from surecost.grammar.explicit import make_problem, tabular
 from surecost.grammar.properties import Property
@@ -73,13 +74,15 @@ def test_grid_fast_check_matches_fraction_path():
     # int64 and Python-integer arithmetic give the same exact values
     grid_problem = m.problem
     vals = BT.certify_fsc(grid_problem, m, up.nodes, up.alpha, init)
-    lim = BT._LIM
+    lim, wrap = BT._LIM, BT._WRAP
     try:
-        BT._LIM = 4  # forces the object (Python int) path
+        BT._LIM = 4  # D·X no longer "fits": the int64-residue path (_wrap_sweep)
+        vals_wrap = BT.certify_fsc(grid_problem, m, up.nodes, up.alpha, init)
+        BT._WRAP = False  # forces the object (Python int) path
         vals_obj = BT.certify_fsc(grid_problem, m, up.nodes, up.alpha, init)
     finally:
-        BT._LIM = lim
-    assert isinstance(vals, dict) and vals == vals_obj
+        BT._LIM, BT._WRAP = lim, wrap
+    assert isinstance(vals, dict) and vals == vals_obj == vals_wrap
 
 
 @settings(max_examples=40, deadline=None, suppress_health_check=[HealthCheck.too_slow,
@@ -141,3 +144,45 @@ def test_mutated_controllers_are_rejected_or_repaired():
     # values below the exact value 1 are repaired up to it (one exact sweep)
     fsc = certify_upper(loop, nodes, [(np.array([0.5]), np.array([False]))], {z0: 0}, lm)
     assert fsc is not None and check_fsc(loop, fsc) == fsc.upper(loop) == 1
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.integers(1, 40), st.integers(0, 2 ** 31), st.sampled_from([10 ** 12, 2 ** 61 - 1, 999]))
+def test_wrap_sweep_decides_exactly(n, seed, D):
+    """``_wrap_sweep`` (int64 residues + a float locator) against Python integers: rows made
+    tight to within less than 2^b (far below float resolution of terms near 2^100) pass
+    unchanged; one unit more cost is a violation, repaired to exactly ⌈rhs/D⌉."""
+    rng = np.random.default_rng(seed)
+    b = 30
+    deg = rng.integers(0, 6, size=n)
+    src = np.repeat(np.arange(n), deg).astype(np.int64)
+    dst = rng.integers(0, n, size=len(src)).astype(np.int64)
+    q = np.zeros(len(src), dtype=np.int64)
+    for p in range(n):  # integer probabilities D·δ of row p, summing to at most D
+        sel = np.nonzero(src == p)[0]
+        if len(sel):
+            w = rng.random(len(sel) + 1)
+            q[sel] = [int(x) for x in (w[:-1] / w.sum() * D)]
+    X = rng.integers(1 << 38, 1 << 43, size=n).astype(np.int64)
+
+    def gap(p, X, cint):  # D·X(p) − rhs(p), exact
+        r = (int(cint[p]) << b) + sum(int(q[e]) * int(X[dst[e]]) for e in np.nonzero(src == p)[0])
+        return D * int(X[p]) - r
+
+    cint = np.array([min(1 << 60, max(0, gap(p, X, np.zeros(n, dtype=np.int64)) >> b))
+                     for p in range(n)], dtype=np.int64)
+    ok = [gap(p, X, cint) >= 0 for p in range(n)]
+    got = BT._wrap_sweep(src, dst, q, cint, X.copy(), D, b, 50, None)
+    if all(ok):
+        assert got is not None and (got == X).all()
+    # one more unit of cost at a row that is then violated
+    p0 = int(rng.integers(0, n))
+    c2 = cint.copy()
+    c2[p0] += 1
+    if gap(p0, X, c2) < 0:
+        got = BT._wrap_sweep(src, dst, q, c2, X.copy(), D, b, 1, None)
+        assert got is None  # one sweep repairs but cannot confirm
+        got = BT._wrap_sweep(src, dst, q, c2, X.copy(), D, b, 200, None)
+        if got is not None:
+            assert all(gap(p, got, c2) >= 0 for p in range(n)) and (got >= X).all()
+            assert got[p0] > X[p0]
