@@ -422,10 +422,13 @@ def bounds_rows(long_limit: float, keys=None, json_out=None) -> list[dict]:
 def _check_memory(path: Path, cert: Path, consts) -> float | None:
     """Peak resident memory (MiB) of ``check_files`` alone, in a fresh interpreter (the
     in-process check shares its process with the solve): what ``surecost check`` needs."""
-    code = ("import resource, sys\n"
+    # VmHWM, not ru_maxrss: Linux carries a parent's maxrss over fork and exec, so the
+    # child's ru_maxrss would report this (solving) process's peak
+    code = ("import sys\n"
             "from surecost.checker.check import check_files\n"
             "rep = check_files(sys.argv[1], sys.argv[2], sys.argv[3] or None)\n"
-            "print(rep.verdict, resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)\n")
+            "kb = [l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')]\n"
+            "print(rep.verdict, kb[0] if kb else '')\n")
     out = subprocess.run([sys.executable, "-c", code, str(path), str(cert), consts or ""],
                          capture_output=True, text=True)
     try:
