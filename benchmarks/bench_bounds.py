@@ -135,12 +135,10 @@ Gap = (upper − lower)/lower. Wall time excludes parsing; CPU includes it. Jobs
 processes of the search (`--jobs`; CPU then sums all of them)."""
 
 
-NOTES = """Notes (2026-12-13; each row one run). Rows with jobs 2 (session 5, at 239b46b and fb7c510,
-`--jobs 2`: one worker process searching lower points, both cores busy, so these rows ran one
-at a time); the other rows at 28d075e with jobs 1, two benchmark jobs side by side on the 2
-cores, plus a third, shorter job during part of the Hallway2 row; RockSample[7,8]'s jobs-1 row
-at 682979d (the interned supports and 1 GB successor-cache cap; at 28d075e its 10-minute run
-was killed by the kernel at 14 GB).
+NOTES = """Notes (2026-12-13/14; each row one run). The long rows were re-run in session 6 at
+90d87d0, one at a time on an otherwise idle machine (load average 1.3–2.0), with `--jobs 2`
+(one worker process searching lower points, both cores busy) except RockSample[7,8]; the
+short rows and RockSample[4,4] at 28d075e with jobs 1.
 - Fig. 3, the cheese maze and F(3) have a finite reachable belief MDP: the paper's exact
   closure gives the values, which pass the sub-solution check, so lower = upper exactly
   (F(3): 3·2^30 − 2). F(3)'s time is almost all in `iteration.solve_closed`'s float value
@@ -153,20 +151,24 @@ was killed by the kernel at 14 GB).
   initial step). Upper bounds: the belief-anchor controller (`bottom.anchor_controller`,
   anchors from simulated plays from the roots, most-likely-state actions, nearest-anchor
   transitions, up to 40 improvement rounds), then the search's nodes, certified on their
-  product chain. Hallway with jobs 2 meets 10 % (9.8 %, [14.37, 15.78]) at 598 s; with jobs 1
-  (previous version) it was 11.3 % ([14.15, 15.75]). Hallway2 (jobs 1) is at 67 %.
-- RockSample: [4,4] meets 10 % in seconds; [5,5] with jobs 2 meets it at 575 s (9.99 %,
-  [17.39, 19.13]; jobs 1, previous version: 12.6 %); the same command through the CLI with
-  `--cert` gave [17.3962, 19.1336] and its 131 MB certificate checks VERIFIED in 100 s (8.1 GB
-  of memory). On [5,5] the upper bound (19.13) stops moving after about 30 s while the lower
-  bound keeps rising (15.8 at 90 s, 17.4 at 575 s); the extra process and a faster sawtooth
-  kernel bought the last 0.4. [5,7] with jobs 2: 21.8 % (jobs 1, previous version: 22.9 %,
-  [17.59, 21.62]). [7,8]: the row is the jobs-1 one (32.6 %); a jobs-2 run at the session-5
-  code gave [23.83, 32.89], 38 % (a slightly higher lower bound, a worse upper one: the main
-  process's time goes partly to exchanging and checking the workers' points; the machine's
-  load average during that run was 6.6, other users' jobs included).
-- The jobs-1 long rows' certificates are written and checked in the `check-rows` section (at
-  50 s); the jobs-2 RockSample[5,5] one as said above.
+  product chain. Hallway meets 10 %: 9.97 % at 535 s ([14.33, 15.76]; session 5: 9.8 % at
+  598 s). Hallway2 is at 62 % ([19.24, 31.24]; session 5, jobs 1: 67 %, [18.63, 31.15]): its
+  upper bound is the weak side (a simulated one-step-lookahead policy averages 27.5 ± 1.1,
+  so optCost ≤ about 27.5; the anchor rounds settle near 31.6).
+- RockSample: [4,4] meets 10 % in seconds; [5,5] meets it again at 569 s (9.9997 %,
+  [17.394, 19.134]; session 5: 9.99 % at 575 s), still by a hair. On [5,5] the upper bound
+  (19.13) stops moving after about 30 s while the lower bound keeps rising. [5,7]: 20.6 %
+  ([17.98, 21.68]; session 5: 21.8 %). A 54-minute run of [5,7] at low priority on a busy
+  machine reached only [17.78, 21.46] in floats (105 000 points): the lower bound grows
+  about 0.2 per doubling of search there, so more time or constant factors will not reach
+  10 %. [7,8]: 31.3 % with jobs 1 ([23.79, 31.23], the row; session 5: 32.6 %), run
+  side by side with a 50 s `bench_check` job; with jobs 2 it was 39.7 % ([23.89, 33.37]): the
+  second process raises the lower bound a little and costs the upper one 2 (as in session 5,
+  38 %), so this row is the jobs-1 one.
+  Session 5's CLI run of [5,5] with `--cert` gave [17.3962, 19.1336]; its 131 MB certificate
+  checked VERIFIED in 100 s with 8.1 GB of memory, before the checker kept its caches per
+  point and support (4× less memory on the 12 and 25 MB certificates measured since).
+- The long rows' certificates are written and checked in the `check-rows` section (at 50 s).
 - CPU s includes parsing; wall s does not."""
 
 
