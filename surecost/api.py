@@ -220,7 +220,7 @@ def _consistent(res: SolveResult) -> SolveResult:
 def _bounds_strategy(res):
     """The strategy achieving a ``--method bounds`` upper bound: the FSC, or σ*_k when the
     upper bound is its value (None when the upper bound is ∞)."""
-    from surecost.symbolic.evidence import FscStrategy
+    from surecost.symbolic.iteration import FscStrategy
 
     fsc = getattr(res, "fsc", None)
     if fsc is not None and res.upper != math.inf and fsc.upper(res.problem) == res.upper:

@@ -32,7 +32,7 @@ now on play uniformly among ``sigma_allow[support].actions`` of the current beli
 support (updating the support with each observation). A ``"stationary"`` strategy (the
 reachable belief MDP was finite and solved exactly) never leaves the node graph.
 With ``--method bounds`` the strategy is the one behind the upper bound: usually the
-finite-state controller (``"kind": "fsc"``, ``evidence.FscStrategy``: nodes without
+finite-state controller (``"kind": "fsc"``, ``iteration.FscStrategy``: nodes without
 beliefs, ``"depth": null``, every child a node id, plus ``"upper"``, the certified value),
 else σ*_k as above; ``surecost evaluate`` plays either exactly.
 With ``--props`` the i-th property's strategy goes to ``FILE`` with ``.i`` before the

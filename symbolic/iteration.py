@@ -575,6 +575,38 @@ class Strategy:
         return out
 
 
+@dataclass
+class FscStrategy:
+    """An FSC as a ``surecost-strategy/1`` strategy (``solve --method bounds --strategy``).
+
+    Kind ``"fsc"``: ``nodes`` as in ``iteration.Strategy.to_json`` but without beliefs
+    (a node is a memory state, not a belief) and ``"depth": null``; ``roots`` per initial
+    observation. ``surecost evaluate`` plays it on the product chain, whose value is the
+    FSC's upper bound.
+    """
+
+    problem: object
+    fsc: object  # evidence.FSC
+
+    def to_json(self) -> dict:
+        p, f = self.problem, self.fsc
+        act = [a or "(unlabelled)" for a in p.actions]
+        target = p.target
+        roots = []
+        for mass, belief in p.initial_beliefs:
+            z = p.obs[belief[0][0]]
+            done = all(s in target for s, _ in belief)
+            roots.append({"probability": _q(mass),
+                          "belief": {p.state_name(s): _q(pr) for s, pr in belief},
+                          "node": "target" if done else f.initial[z]})
+        nodes = [{"id": n, "depth": None, "belief": None, "action": act[a],
+                  "children": [{"observation": p.obs_names[z], "next": m}
+                               for z, m in sorted(f.next[n].items())]}
+                 for n, a in enumerate(f.actions)]
+        return {"format": "surecost-strategy/1", "kind": "fsc", "k": None,
+                "upper": _q(f.upper(p)), "roots": roots, "nodes": nodes, "sigma_allow": []}
+
+
 def _belief_json(problem, key: Key) -> dict:
     return {problem.state_name(s): _q(p) for s, p in as_fractions(key).items()}
 
