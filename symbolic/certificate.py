@@ -340,11 +340,9 @@ def _int_weights(b: dict) -> dict[int, int]:
     return {s: k // g for s, k in ws.items()} if g != 1 else ws
 
 
-def _weights(b: dict, cidx: dict[int, int], ws: dict[int, int] | None = None
-             ) -> list[list[int]]:
-    """Return the canonical integer vector [[state-table index, weight], …] of a belief
-    (``ws``: its :func:`_int_weights`, when already computed)."""
-    ws = _int_weights(b) if ws is None else ws
+def _table_vector(ws: dict[int, int], cidx: dict[int, int]) -> list[list[int]]:
+    """Return the canonical vector [[state-table index, weight], …] of the integer
+    weights ``ws`` (:func:`_int_weights`) of a belief."""
     return sorted([cidx[s], k] for s, k in ws.items())
 
 
@@ -364,20 +362,19 @@ def subsolution_block(problem, sub, cidx: dict[int, int] | None = None) -> dict:
     ci = {s: int(Fraction(v) * cm) for s, v in sub.corners.items()}
     weights, keep = {}, []
     for i, (b, v) in enumerate(sub.points):
-        w = weights[i] = _int_weights(b)
+        w = _int_weights(b)
         v = Fraction(v)
         if v.numerator * sum(w.values()) * cm > v.denominator * sum(
                 k * ci.get(s, 0) for s, k in w.items()):
             keep.append(i)
-        else:
-            del weights[i]
+            weights[i] = w
     new = {i: k for k, i in enumerate(keep)}
     wit = getattr(sub, "witness", None)
     out = []
     for i in keep:
         b, v = sub.points[i]
         if all(s in cidx for s, pr in b.items() if pr):
-            pt = {"belief": _weights(b, cidx, weights[i]), "value": q(v)}
+            pt = {"belief": _table_vector(weights[i], cidx), "value": q(v)}
         else:
             pt = {"belief": {name(s): q(pr) for s, pr in sorted(b.items()) if pr},
                   "value": q(v)}
