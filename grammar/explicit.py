@@ -189,7 +189,17 @@ def make_problem(model: ExplicitPOMDP, prop, *, allow_negative: bool = False) ->
         raise prop.relocate(e) if hasattr(prop, "relocate") else e from None
     warnings = list(model.warnings)
 
-    rew = model.reward(prop.reward) if prop.kind == "rmin" else None
+    try:
+        rew = model.reward(prop.reward) if prop.kind == "rmin" else None
+    except ModelError as e:  # an unknown or missing reward name: point at the property
+        if not (hasattr(prop, "relocate") and prop.text):
+            raise
+        shown = prop.display or prop.text
+        named = shown.find('{"') if prop.reward is not None else -1
+        first = len(shown) - len(shown.lstrip())
+        e.line = 1  # relocate adds the property's indent to the column
+        e.column = (named + 3 if named >= 0 else first + 1) - prop.indent
+        raise prop.relocate(e) from None
     succ: list[Mapping[int, Dist]] = []
     cost: list[Mapping[int, Fraction]] = []
     zero_cost = []

@@ -142,13 +142,17 @@ def run(args) -> int:
         raise ModelError(f"--epsilon must be non-negative, got {args.epsilon}", "--epsilon")
     props = _props(args)
     model = load_model(args.model, args.const)
+    # Every property is fixed on the model before the first solve, so an unknown label or
+    # reward structure in the third property is reported before minutes go into the first.
+    todo = ([(api.problem_of(model, t), None) for t in props] if len(props) > 1
+            else [(model, props[0])])
     quiet = args.quiet
     results = []
     code = EXIT_OK
-    for i, text in enumerate(props):
+    for i, (text, (what, prop)) in enumerate(zip(props, todo)):
         prog = _Progress(not quiet)
         try:
-            res = api.solve(model, text, epsilon=args.epsilon, mode=args.mode,
+            res = api.solve(what, prop, epsilon=args.epsilon, mode=args.mode,
                             method=args.method, time_limit=args.time_limit,
                             max_beliefs=args.max_beliefs, max_k=args.max_k, progress=prog,
                             jobs=getattr(args, "jobs", 1))

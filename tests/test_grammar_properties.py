@@ -90,5 +90,31 @@ def test_model_errors_in_a_property_point_into_the_property(tmp_path, capsys):
     assert (e.value.path, e.value.line, e.value.column) == (str(f), 3, 15), str(e.value)
     assert "not boolean" in e.value.message
     assert main(["solve", str(cheese), "--props", str(f), "-q"]) == 2
-    err = capsys.readouterr().err
+    out, err = capsys.readouterr()
     assert f"{f}:3:15:" in err and "Traceback" not in err, err
+    assert out == "", out  # nothing solved before the mistake was found
+
+
+def test_reward_name_errors_point_at_the_name(tmp_path, capsys):
+    """An unknown reward structure (or none named where the model has several) is the
+    property's mistake: its position is the name in the property, and ``solve --props``
+    reports it before solving any property."""
+    from pathlib import Path
+
+    from surecost.cli import main
+    from surecost.grammar import load_model, make_problem
+
+    cheese = Path(__file__).resolve().parents[1] / "models" / "cheese_small.prism"
+    model = load_model(cheese)
+    with pytest.raises(ModelError) as e:
+        make_problem(model, parse_property('  R{"nope"}min=? [F "goal"]'))
+    assert (e.value.path, e.value.line, e.value.column) == ("--prop", 1, 6), str(e.value)
+    assert 'no reward structure "nope"' in e.value.message
+    with pytest.raises(ModelError) as e:
+        make_problem(model, parse_property('Rmin=? [F "goal"]'))
+    assert (e.value.path, e.value.column) == ("--prop", 1) and "2 reward structures" in str(e.value)
+    f = tmp_path / "p.props"
+    f.write_text('R{"unit"}min=? [F "goal"]\n\n   R{"nope"}min=? [F "goal"]\n')
+    assert main(["solve", str(cheese), "--props", str(f), "-q"]) == 2
+    out, err = capsys.readouterr()
+    assert f"{f}:3:7: no reward structure" in err and out == "", (out, err)
