@@ -9,6 +9,10 @@ object (DESIGN §8: ``lower``, ``upper`` exact as ``"p/q"``/``"n"``/``"inf"``, t
 ``almost_sure``, ``certified``, ``epsilon``, ``mode``, ``iterations``, ``seconds``,
 ``states``, ``observations``, ``supports``, ``winning_supports``, ``upper_paper``,
 ``history``…); with ``--props`` it prints ``{"results": [one object per property]}``.
+A ``Pmax`` property is answered as a probability: ``Pmax=? [F "goal"] = 1`` or ``< 1``,
+``Pmax>=1 [F "goal"]: true`` or ``false`` (whether the initial belief support is winning;
+the JSON adds ``"answer"``: ``"1"``/``"<1"`` or true/false, null when a limit stopped
+the analysis; ``lower``/``upper`` are then the zero-cost bounds, 0 or ``"inf"``).
 
 Exit codes: 0 every property answered (also when the value is infinite), 2 bad input,
 3 a limit (time, beliefs, horizon, Ctrl-C) stopped some property — the best certified
@@ -79,7 +83,29 @@ def _approx(x) -> str:
     return "inf" if x == math.inf else f"{float(x):.6g}"
 
 
+def _pmax_answer(res):
+    """The answer to a ``Pmax`` property (kind ``pmax1``): for ``Pmax>=1`` True/False, for
+    ``Pmax=?`` "1" or "<1" (surecost decides only whether the maximum is 1, DESIGN §3);
+    None when undecided (a limit stopped the almost-sure analysis). Not a ``Pmax``: None."""
+    prop = res.problem.prop
+    if getattr(prop, "kind", "rmin") != "pmax1" or not (res.almost_sure or res.certified):
+        return None
+    if not prop.query:
+        return bool(res.almost_sure)
+    return "1" if res.almost_sure else "<1"
+
+
 def _line(text: str, res) -> str:
+    if getattr(res.problem.prop, "kind", "rmin") == "pmax1":  # a probability, not a cost
+        ans = _pmax_answer(res)
+        why = ("the initial belief support is winning: a strategy reaches the target "
+               "almost surely" if res.almost_sure else "the initial belief support is not "
+               "winning: no strategy reaches the target almost surely")
+        if ans is None:
+            return f"{text}: unknown (NOT certified: {res.reason})"
+        if isinstance(ans, bool):
+            return f"{text}: {'true' if ans else 'false'} (certified: {why})"
+        return f"{text} {'=' if ans == '1' else '<'} 1 (certified: {why})"
     if res.certified:
         tag = f"certified: {res.criterion}" if res.criterion else "certified"
     else:
@@ -186,5 +212,8 @@ def run(args) -> int:
             break
     if args.json:
         objs = [r.to_json() for r in results]
+        for r, o in zip(results, objs):
+            if getattr(r.problem.prop, "kind", "rmin") == "pmax1":
+                o["answer"] = _pmax_answer(r)  # the probability's answer (lower/upper: costs 0)
         print(json.dumps(objs[0] if len(props) == 1 else {"results": objs}, indent=1))
     return code

@@ -61,3 +61,23 @@ def test_bad_property_is_a_model_error(capsys):
     err = capsys.readouterr().err
     assert code == 2, code
     assert "nosuchlabel" in err, err
+
+
+def test_solve_answers_pmax_properties_as_probabilities(capsys):
+    """`solve` on a Pmax property answers the probability (1 / < 1, true / false), not the
+    zero-cost bounds it computes on the way (those read "= 0" or "= inf")."""
+    for prop, line in [('Pmax=? [!"trap" U "goal"]', "= 1 (certified"),
+                       ('Pmax>=1 [!"trap" U "goal"]', ": true (certified"),
+                       ('Pmax=? [F "trap"]', "< 1 (certified"),
+                       ('Pmax>=1 [F "trap"]', ": false (certified")]:
+        assert main(["solve", FIG3, "--prop", prop, "-q"]) == 0
+        out = capsys.readouterr().out
+        assert out.startswith(prop + " " if line[0] != ":" else prop) and line in out, out
+        assert "inf" not in out and "= 0" not in out, out
+    assert main(["solve", FIG3, "--prop", 'Pmax=? [F "trap"]', "--json", "-q"]) == 0
+    obj = json.loads(capsys.readouterr().out)
+    assert obj["answer"] == "<1" and obj["almost_sure"] is False, obj
+    assert main(["solve", FIG3, "--prop", 'Pmax>=1 [F "goal"]', "--json", "-q"]) == 0
+    assert json.loads(capsys.readouterr().out)["answer"] is True
+    assert main(["solve", FIG3, "--prop", 'Rmin=? [F "goal"]', "--json", "-q"]) == 0
+    assert "answer" not in json.loads(capsys.readouterr().out)
