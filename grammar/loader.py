@@ -10,6 +10,7 @@ from .explicit import ExplicitPOMDP
 
 PRISM_SUFFIXES = (".prism", ".nm", ".pm", ".pomdp.prism")
 CASSANDRA_SUFFIXES = (".pomdp", ".pomdp.gz")
+DRN_SUFFIXES = (".drn", ".drn.gz")
 
 
 def parse_constants(text: str | None) -> dict[str, str]:
@@ -33,7 +34,9 @@ def parse_constants(text: str | None) -> dict[str, str]:
 
 def load_model(path: str | Path, constants: dict[str, str] | str | None = None,
                **options) -> ExplicitPOMDP:
-    """Parse and build the model at ``path`` exactly (PRISM language or Cassandra)."""
+    """Parse and build the model at ``path`` exactly: PRISM language, Cassandra, or Storm's
+    DRN (by suffix ``.drn``, or by content — a first line ``@type:`` — for other names
+    that are not PRISM or Cassandra suffixes, e.g. PAYNT's ``sketch.templ``)."""
     if isinstance(constants, str) or constants is None:
         constants = parse_constants(constants)
     p = Path(path)
@@ -44,9 +47,24 @@ def load_model(path: str | Path, constants: dict[str, str] | str | None = None,
         from .cassandra import load_cassandra
 
         return load_cassandra(p, constants=constants, **options)
+    if name.endswith(DRN_SUFFIXES) or (not name.endswith(PRISM_SUFFIXES) and _sniff_drn(p)):
+        from .drn import load_drn
+
+        return load_drn(p, constants)
     from .semantics import build_file
 
     return build_file(p, constants, **options)
+
+
+def _sniff_drn(p: Path) -> bool:
+    from .drn import looks_like_drn
+
+    try:
+        with open(p, "rb") as f:
+            head = f.read(4096)
+    except OSError:
+        return False
+    return looks_like_drn(head.decode("utf-8", "replace"))
 
 
 def as_fraction(text: str) -> Fraction:

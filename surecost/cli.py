@@ -35,7 +35,7 @@ def _rational(text: str) -> Fraction:
 
 def _common(p: argparse.ArgumentParser, model: bool = True) -> None:
     if model:
-        p.add_argument("model", metavar="MODEL", help="PRISM model (.prism/.nm) or Cassandra file")
+        p.add_argument("model", metavar="MODEL", help="PRISM model (.prism/.nm), Cassandra .POMDP or Storm DRN file")
     p.add_argument("-c", "--const", dest="const", action="append", default=[],
                    metavar="N=4,...", help="set or override constants (repeatable)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")
@@ -47,7 +47,7 @@ def build_parser() -> argparse.ArgumentParser:
     ap = _Parser(
         prog="surecost",
         description="Certified bounds on the optimal expected cost to reach a target "
-        "almost surely in a POMDP (PRISM language or Cassandra .POMDP).",
+        "almost surely in a POMDP (PRISM language, Cassandra .POMDP or Storm DRN).",
     )
     ap.add_argument("--version", action="version", version=f"surecost {__version__}")
     sub = ap.add_subparsers(dest="command", metavar="COMMAND", parser_class=_Parser)
@@ -91,10 +91,12 @@ def build_parser() -> argparse.ArgumentParser:
     _common(p)
     p.add_argument("cert", metavar="CERT", help="certificate written by solve/winning --cert")
 
-    p = sub.add_parser("import", help="convert a Cassandra .POMDP file to the PRISM language")
-    p.add_argument("file", metavar="FILE.POMDP")
-    p.add_argument("--target", required=True, metavar="T",
-                   help="target states: names/indices (a,b,3..5) or obs:NAME")
+    p = sub.add_parser("import", help="convert a Cassandra .POMDP or Storm DRN file to the "
+                       "PRISM language")
+    p.add_argument("file", metavar="FILE.POMDP|FILE.drn")
+    p.add_argument("--target", metavar="T",
+                   help="Cassandra (required): target states, names/indices (a,b,3..5) or "
+                   "obs:NAME; a DRN file keeps its labels and rewards and takes no options")
     p.add_argument("--cost", default="1", metavar="C",
                    help="a constant (default 1), 'file' (values: cost) or 'negreward'")
     p.add_argument("--start", metavar="S", help="uniform start over these states (default: file's)")

@@ -1,9 +1,12 @@
-"""``surecost import FILE.POMDP --target T [--cost C] [--start S] -o FILE.prism``.
+"""``surecost import FILE.POMDP --target T [--cost C] [--start S] -o FILE.prism``,
+``surecost import FILE.drn -o FILE.prism``.
 
 Read a Cassandra file exactly (``grammar.cassandra``), compile its probabilistic
 observations into states (paper, Remark 1.2), and write the PRISM-language model
 (``grammar.writer``) atomically: a temporary file beside the output, then a rename.
 Prints a summary (states, choices, observations, warnings such as row normalisation).
+A Storm DRN file (``grammar.drn``) is explicit already: it is written as read, with its
+labels, reward structures and initial states, and takes none of the Cassandra options.
 """
 
 from __future__ import annotations
@@ -75,7 +78,55 @@ def write_atomically(path: Path, text: str) -> None:
         raise
 
 
+def _run_drn(args) -> int:
+    """A DRN file is already explicit: write it as it is (labels, rewards, observations)."""
+    from surecost.grammar.drn import load_drn
+
+    given = [f"--{k}" for k, default in (("target", None), ("cost", "1"), ("start", None),
+                                         ("initial", "step"), ("observations", "file"))
+             if getattr(args, k, default) != default]
+    if given:
+        raise ModelError(f"{', '.join(given)}: only for Cassandra files; a DRN file keeps "
+                         "its own labels, rewards and initial states", str(args.file))
+    model = load_drn(args.file)
+    header = "\n".join(
+        [f"Imported by `surecost import` from {Path(args.file).name} (Storm DRN)",
+         f"  {model.n_states} states, {model.n_choices} choices, "
+         f"{model.n_observations} observations; s = the DRN state id",
+         "  labels: " + (", ".join(f'"{k}"' for k in sorted(model.labels)) or "none"),
+         "  rewards: " + (", ".join(f'"{r.name}"' for r in model.rewards) or "none")]
+        + [f"warning: {w}" for w in model.warnings])
+    text = write_prism(model, header=header)
+    out = Path(args.output)
+    if not out.parent.exists() and str(out.parent):
+        raise ModelError("the output folder does not exist", str(out))
+    try:
+        write_atomically(out, text)
+    except OSError as e:
+        raise ModelError(f"cannot write the output: {e.strerror or e}", str(out)) from e
+    summary = {"file": str(args.file), "output": str(out), "format": "drn",
+               "states": model.n_states, "choices": model.n_choices,
+               "observations": model.n_observations, "labels": sorted(model.labels),
+               "rewards": [r.name for r in model.rewards], "warnings": list(model.warnings)}
+    if args.json:
+        print(json.dumps(summary))
+    elif not args.quiet:
+        print(f"wrote {out}: {model.n_states} states, {model.n_choices} choices, "
+              f"{model.n_observations} observations (from Storm DRN)")
+        for wmsg in model.warnings:
+            print(f"warning: {wmsg}", file=sys.stderr)
+    return 0
+
+
 def run(args) -> int:
+    from surecost.grammar.loader import DRN_SUFFIXES, _sniff_drn
+
+    name = str(args.file).lower()
+    if name.endswith(DRN_SUFFIXES) or (Path(args.file).is_file() and _sniff_drn(Path(args.file))):
+        return _run_drn(args)
+    if args.target is None:
+        raise ModelError("required for a Cassandra file: which states are the goal "
+                         "(names/indices a,b,3..5 or obs:NAME)", "--target")
     initial = getattr(args, "initial", None) or "step"
     cf = parse_cassandra(read_text(args.file), str(args.file))
     observations = getattr(args, "observations", None) or "file"
