@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import signal
 import sys
 from fractions import Fraction
 
@@ -146,6 +147,12 @@ def main(argv: list[str] | None = None) -> int:
             raise
         print(f"surecost: '{args.command}' is not available in this build yet", file=sys.stderr)
         return EXIT_USAGE
+    # `timeout`, batch schedulers and `kill` stop a run with SIGTERM: treat it as Ctrl-C, so
+    # the best certified bounds so far (and --cert/--strategy files) are not lost.
+    try:
+        old_term = signal.signal(signal.SIGTERM, _terminate)
+    except ValueError:  # not the main thread (an embedding program): leave signals alone
+        old_term = None
     try:
         return mod.run(args)
     except ModelError as e:
@@ -156,6 +163,13 @@ def main(argv: list[str] | None = None) -> int:
         return EXIT_LIMIT
     except BrokenPipeError:
         return EXIT_OK
+    finally:
+        if old_term is not None:
+            signal.signal(signal.SIGTERM, old_term)
+
+
+def _terminate(signum, frame):
+    raise KeyboardInterrupt
 
 
 if __name__ == "__main__":

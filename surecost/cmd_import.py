@@ -12,14 +12,13 @@ labels, reward structures and initial states, and takes none of the Cassandra op
 from __future__ import annotations
 
 import json
-import os
 import sys
-import tempfile
 from pathlib import Path
 
 from surecost.grammar.cassandra import compile_pomdp, parse_cassandra, read_text
 from surecost.grammar.errors import ModelError
 from surecost.grammar.writer import write_prism
+from surecost.fileio import write_atomically
 
 
 def _header(args, cf, model) -> str:
@@ -57,25 +56,6 @@ def _header(args, cf, model) -> str:
     for wmsg in model.warnings:
         lines.append(f"warning: {wmsg}")
     return "\n".join(lines)
-
-
-def write_atomically(path: Path, text: str) -> None:
-    """Write ``text`` to ``path`` via a temporary file in the same folder and a rename."""
-    folder = path.parent if str(path.parent) else Path(".")
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=folder)
-    try:
-        with os.fdopen(fd, "w", encoding="utf-8") as f:
-            f.write(text)
-        mask = os.umask(0)  # mkstemp makes 0600; give the file the usual permissions
-        os.umask(mask)
-        os.chmod(tmp, 0o666 & ~mask)
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
 
 
 def _run_drn(args) -> int:

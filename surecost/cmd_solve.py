@@ -15,7 +15,7 @@ the JSON adds ``"answer"``: ``"1"``/``"<1"`` or true/false, null when a limit st
 the analysis; ``lower``/``upper`` are then the zero-cost bounds, 0 or ``"inf"``).
 
 Exit codes: 0 every property answered (also when the value is infinite), 2 bad input,
-3 a limit (time, beliefs, horizon, Ctrl-C) stopped some property — the best certified
+3 a limit (time, beliefs, horizon, Ctrl-C or SIGTERM) stopped some property — the best certified
 bounds so far are printed first.
 
 ``--strategy FILE`` writes σ*_k as JSON (``iteration.Strategy.to_json``)::
@@ -52,6 +52,7 @@ from fractions import Fraction
 from pathlib import Path
 
 from surecost.cli import EXIT_LIMIT, EXIT_OK
+from surecost.fileio import write_atomically
 from surecost.grammar.errors import ModelError
 from surecost.progress import ProgressLine
 
@@ -190,7 +191,7 @@ def run(args) -> int:
         shown = getattr(res.problem.prop, "text", "") or (text or "Rmin=? [F \"goal\"]")
         if args.strategy and res.strategy is not None:
             path = _strategy_path(args.strategy, i, len(props))
-            path.write_text(json.dumps(res.strategy.to_json(), indent=1) + "\n")
+            write_atomically(path, json.dumps(res.strategy.to_json(), indent=1), "\n")
         elif args.strategy:  # asked for, but nothing achieves a finite upper bound here
             print(f"surecost: warning: no strategy written for {shown}: "
                   + ("no strategy reaches the target almost surely" if res.upper == math.inf

@@ -107,8 +107,9 @@ def _dot(problem, view: _View, path: str) -> int:
                 lab = names[a] or "τ"
                 lines.append(f'  n{num[u]} -> n{num[v]} [label="{lab}"];')
     lines.append("}")
-    with open(path, "w", encoding="utf-8") as f:
-        f.write("\n".join(lines) + "\n")
+    from surecost.fileio import write_atomically
+
+    write_atomically(path, "\n".join(lines), "\n")
     return len(order)
 
 

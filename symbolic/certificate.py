@@ -21,8 +21,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
-import tempfile
 from collections import deque
 from fractions import Fraction
 from math import gcd, lcm
@@ -595,24 +593,11 @@ def write_certificate(path, problem, model_path, constants, result, epsilon=None
                       mode=None) -> dict:
     """Build the certificate and write it to ``path`` atomically; return it."""
     cert = build_certificate(problem, model_path, constants, result, epsilon, mode)
-    path = Path(path)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp",
-                               dir=str(path.parent) or ".")
-    try:
-        # json.dumps, not json.dump: dump streams through the pure-Python encoder, dumps
-        # uses the C one (4x faster on a large certificate; the text is its size in memory).
-        text = json.dumps(cert, separators=(",", ":"), ensure_ascii=False)
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-            f.write("\n")
-        del text
-        os.replace(tmp, path)
-    except BaseException:
-        try:
-            os.unlink(tmp)
-        except OSError:
-            pass
-        raise
+    from surecost.fileio import write_atomically
+
+    # json.dumps, not json.dump: dump streams through the pure-Python encoder, dumps uses
+    # the C one (4x faster on a large certificate; the text is its size in memory).
+    write_atomically(path, json.dumps(cert, separators=(",", ":"), ensure_ascii=False), "\n")
     return cert
 
 

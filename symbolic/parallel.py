@@ -22,9 +22,10 @@ is at least as high (the union of points only raises the sawtooth), so the point
 valid there — and the main process's exact check (``lowercert``) re-checks every point
 anyway, so nothing the workers send can make a certificate wrong.
 
-Robustness: workers ignore SIGINT (Ctrl-C goes to the main, which stops them and returns its
-best certified bounds), exit when their parent is gone or the deadline passes, and a worker
-that dies or breaks its pipe is dropped (the main goes on alone). :meth:`Pool.stop` drains
+Robustness: workers ignore SIGINT and die on SIGTERM (Ctrl-C, and SIGTERM to the CLI, go
+to the main, which stops them and returns its best certified bounds), exit when their
+parent is gone or the deadline passes, and a worker that dies or breaks its pipe is
+dropped (the main goes on alone). :meth:`Pool.stop` drains
 the last points, sends the stop message, waits a little, then terminates and joins.
 """
 
@@ -119,6 +120,7 @@ def take(search, pts: list, link: Link) -> int:
 
 def _worker(search, conn, wid: int, deadline, cache_bytes: int, ppid: int) -> None:
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)  # the CLI's SIGTERM-as-Ctrl-C is the main's
     search.m.SUCC_CACHE_BYTES = cache_bytes
     search.rng = np.random.default_rng(1000 + wid)
     search.deadline = deadline

@@ -14,6 +14,8 @@ import time
 from fractions import Fraction as F
 from pathlib import Path
 
+import pytest
+
 from surecost.symbolic.bounds import bounds
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -91,7 +93,10 @@ def _children(pid: int) -> list[int]:
     return out
 
 
-def test_ctrl_c_exits_with_bounds_and_no_orphan():
+@pytest.mark.parametrize("sig", [signal.SIGINT, signal.SIGTERM])
+def test_ctrl_c_exits_with_bounds_and_no_orphan(sig):
+    """Ctrl-C, and SIGTERM (what `timeout` and batch schedulers send), print the bounds
+    certified so far, exit 3 and leave no worker behind."""
     env = dict(os.environ, OPENBLAS_NUM_THREADS="1")
     proc = subprocess.Popen(
         [sys.executable, "-m", "surecost", "solve", GRID, "--prop", GRID_PROP,
@@ -104,7 +109,7 @@ def test_ctrl_c_exits_with_bounds_and_no_orphan():
         kids = _children(proc.pid)
     assert kids, "no worker process started"
     time.sleep(1.0)
-    proc.send_signal(signal.SIGINT)
+    proc.send_signal(sig)
     out, err = proc.communicate(timeout=20)
     assert proc.returncode == 3, (out, err)
     assert "[" in out and "interrupted" in (out + err).lower(), (out, err)

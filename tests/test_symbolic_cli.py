@@ -81,3 +81,21 @@ def test_solve_answers_pmax_properties_as_probabilities(capsys):
     assert json.loads(capsys.readouterr().out)["answer"] is True
     assert main(["solve", FIG3, "--prop", 'Rmin=? [F "goal"]', "--json", "-q"]) == 0
     assert "answer" not in json.loads(capsys.readouterr().out)
+
+
+def test_output_files_get_the_usual_permissions(tmp_path, capsys):
+    """Certificates, strategies and DOT files are written atomically (temporary file, then
+    a rename) with mode 0666 less the umask, not mkstemp's 0600."""
+    import os
+
+    cert, strat, dot = tmp_path / "c.json", tmp_path / "s.json", tmp_path / "w.dot"
+    assert main(["solve", FIG3, "--prop", 'Rmin=? [F "goal"]', "--cert", str(cert),
+                 "--strategy", str(strat), "-q"]) == 0
+    assert main(["winning", FIG3, "--dot", str(dot), "-q"]) == 0
+    capsys.readouterr()
+    mask = os.umask(0)
+    os.umask(mask)
+    for f in (cert, strat, dot):
+        assert f.stat().st_mode & 0o777 == 0o666 & ~mask, (f, oct(f.stat().st_mode))
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
+    assert json.loads(strat.read_text())["format"] == "surecost-strategy/1"
