@@ -117,7 +117,8 @@ def parse_property(text: str, source: str = "--prop") -> Property:
                               column=getattr(left, "column", 0))
     return Property(kind=kind, target=p.right, avoid=avoid,
                     reward=p.reward if kind == "rmin" else None, query=query,
-                    text=text.strip(), source=source, display=text.split("\n", 1)[0])
+                    text=text.strip().rstrip(";").rstrip(), source=source,
+                    display=text.split("\n", 1)[0])
 
 
 def _raise(e):

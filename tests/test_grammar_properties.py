@@ -118,3 +118,8 @@ def test_reward_name_errors_point_at_the_name(tmp_path, capsys):
     assert main(["solve", str(cheese), "--props", str(f), "-q"]) == 2
     out, err = capsys.readouterr()
     assert f"{f}:3:7: no reward structure" in err and out == "", (out, err)
+
+
+def test_the_text_shown_drops_the_terminating_semicolon():
+    assert parse_property('Rmin=? [F "goal"];').text == 'Rmin=? [F "goal"]'
+    assert parse_property('  Pmax>=1 [F "goal"] ; ').text == 'Pmax>=1 [F "goal"]'
