@@ -26,7 +26,7 @@ def test_supported_forms():
     p = parse_property('Pmax=? [true U "goal"]')
     assert p.avoid is None
     p = parse_property('"named": Rmin=? [F "goal"];')
-    assert p.kind == "rmin" and p.text == '"named": Rmin=? [F "goal"];'
+    assert p.kind == "rmin" and p.text == '"named": Rmin=? [F "goal"]'
 
 
 @pytest.mark.parametrize("text, words", [
