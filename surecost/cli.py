@@ -115,7 +115,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = sub.add_parser("evaluate", help="exact cost and reach probability of a given strategy")
     _common(p)
     p.add_argument("strategy", metavar="STRATEGY", help="a JSON strategy, or a word 'a b c'")
-    p.add_argument("--prop", metavar="P")
+    p.add_argument("--prop", metavar="P", help='the property whose target and costs count '
+                   '(default: Rmin=? [F "goal"])')
 
     p = sub.add_parser("teach", help="generate the paper's teaching constructions")
     tsub = p.add_subparsers(dest="construction", metavar="CONSTRUCTION", parser_class=_Parser)
