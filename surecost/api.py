@@ -253,7 +253,7 @@ def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
     fully observable corner values instead of 0 (``iteration.algorithm1``): a higher
     lower bound, no certificate.
     """
-    from surecost.symbolic.chain import solve_chain
+    from surecost.symbolic.chain import ChainTooLarge, solve_chain
     from surecost.symbolic.iteration import algorithm1
 
     if mode not in ("mult", "add"):
@@ -298,9 +298,11 @@ def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
     try:  # a state-level Win (statewin.py) comes fast; the pair chain may be huge
         chain = solve_chain(problem, win,
                             deadline=None if time_limit is None else start + time_limit)
-    except TimeoutError:
+    except (TimeoutError, KeyboardInterrupt, ChainTooLarge) as e:
+        reason = ("time limit" if isinstance(e, TimeoutError) else
+                  "interrupted" if isinstance(e, KeyboardInterrupt) else str(e))
         return SolveResult(lower=Fraction(0), upper=math.inf, almost_sure=True,
-                           certified=False, reason="time limit", criterion=None,
+                           certified=False, reason=reason, criterion=None,
                            seconds=time.monotonic() - start,
                            seconds_chain=time.monotonic() - t0, **base)
     t_chain = time.monotonic() - t0

@@ -22,16 +22,33 @@ So the default ``scope="reachable"`` takes the pairs reachable from the initial 
 starts from every winning support the analysis found (the paper's literal definition
 over the explored part of Win).
 
+Limits. A dense exact solve costs about n³ operations on growing rationals for a
+component of n pairs, in one C call that neither a deadline nor Ctrl-C can interrupt. So a
+component over ``FORK_MIN`` pairs is solved in a forked child that the parent waits for
+(deadline and Ctrl-C/SIGTERM kill it), and one over ``DENSE_MAX`` pairs is refused at once
+(:class:`ChainTooLarge`: PAYNT's 26-state obstacle grid has one of 6647 pairs — hours and
+gigabytes exactly — where ``--method bounds`` needs under a second).
+
 Reference: paper §4.4, "Bound U_allow", and Remark on computing σ_allow.
 """
 
 from __future__ import annotations
 
+import os
+import pickle
+import select
+import signal
 import time
 from dataclasses import dataclass, field
 from fractions import Fraction
 
 Pair = tuple[int, frozenset]
+FORK_MIN = 300  # components larger than this are solved in a child process (see above)
+DENSE_MAX = 3000  # components larger than this are refused (ChainTooLarge)
+
+
+class ChainTooLarge(RuntimeError):
+    """A strongly connected component of the σ_allow chain is too large to solve exactly."""
 
 
 @dataclass
@@ -246,6 +263,12 @@ def solve_rows(rows: dict, order: list | None = None,
         return [q for q, _ in rows[p][1] if q in rows]
 
     comps = _sccs(list(rows) if order is None else [p for p in order if p in rows], edges)
+    big = max((len(c) for c in comps), default=0)
+    if big > DENSE_MAX:
+        raise ChainTooLarge(
+            f"the σ_allow chain has a strongly connected component of {big} pairs: too "
+            f"large for the exact dense solve (limit {DENSE_MAX}); --method bounds does "
+            "not need it")
     for comp in comps:
         if deadline is not None and time.monotonic() > deadline:
             raise TimeoutError("σ_allow chain: time limit while solving")
@@ -280,13 +303,68 @@ def solve_rows(rows: dict, order: list | None = None,
                     rhs += pr * value[q]
             vec[i, 0] = flint.fmpq(rhs.numerator, rhs.denominator)
         try:
-            sol = mat.solve(vec)
+            if n > FORK_MIN and hasattr(os, "fork"):
+                xs = _solve_in_child(mat, vec, n, deadline)
+            else:
+                sol = mat.solve(vec)
+                xs = [(int(sol[i, 0].p), int(sol[i, 0].q)) for i in range(n)]
         except ZeroDivisionError as e:
             raise ArithmeticError("a component never leaves (singular system)") from e
-        for i, p in enumerate(comp):
-            x = sol[i, 0]
-            value[p] = Fraction(int(x.p), int(x.q))
+        for p, (num, den) in zip(comp, xs):
+            value[p] = Fraction(num, den)
     return value, len(comps)
+
+
+def _solve_in_child(mat, vec, n: int, deadline: float | None) -> list[tuple[int, int]]:
+    """``mat.solve(vec)`` in a forked child, as (numerator, denominator) pairs; the parent
+    waits in short slices, so the deadline (``TimeoutError``) and Ctrl-C/SIGTERM
+    (``KeyboardInterrupt``) stop it, and kills the child then."""
+    r, w = os.pipe()
+    pid = os.fork()
+    if pid == 0:  # child: solve, send, exit without running the parent's cleanup
+        code = 0
+        try:
+            os.close(r)
+            signal.signal(signal.SIGINT, signal.SIG_IGN)
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
+            try:
+                sol = mat.solve(vec)
+                data = pickle.dumps([(int(sol[i, 0].p), int(sol[i, 0].q)) for i in range(n)])
+            except ZeroDivisionError:
+                data, code = b"", 3
+            view = memoryview(data)
+            while view:
+                view = view[os.write(w, view):]
+        except BaseException:
+            code = 4
+        finally:
+            os._exit(code)
+    os.close(w)
+    chunks = []
+    try:
+        while True:
+            wait = 0.5 if deadline is None else max(0.0, min(0.5, deadline - time.monotonic()))
+            ready, _, _ = select.select([r], [], [], wait)
+            if ready:
+                chunk = os.read(r, 1 << 20)
+                if not chunk:
+                    break
+                chunks.append(chunk)
+            elif deadline is not None and time.monotonic() > deadline:
+                raise TimeoutError("σ_allow chain: time limit while solving")
+    except BaseException:
+        os.kill(pid, signal.SIGKILL)
+        os.waitpid(pid, 0)
+        raise
+    finally:
+        os.close(r)
+    _, status = os.waitpid(pid, 0)
+    code = os.waitstatus_to_exitcode(status)
+    if code == 3:
+        raise ZeroDivisionError("singular system")
+    if code != 0:
+        raise RuntimeError(f"the exact solve's child process failed (exit {code})")
+    return pickle.loads(b"".join(chunks))
 
 
 def solve_chain(problem, win, scope: str = "reachable",
