@@ -939,8 +939,9 @@ class FastDAG:
             cols.append(v.F[:m].tolist())
         return dict(zip(self._layers[d].ids.tolist(), zip(*cols)))
 
-    def _all_keys(self) -> list:
-        """Every node's key (built once per node count, in bulk)."""
+    def _all_keys(self, deadline: float | None = None) -> list:
+        """Every node's key (built once per node count, in bulk); past ``deadline`` (checked
+        every 4096 keys) ``LimitReached`` and nothing cached."""
         n = len(self._cls)
         if self._keys is not None and len(self._keys) == n:
             return self._keys
@@ -950,6 +951,10 @@ class FastDAG:
                 continue
             cs = self._cstates[z].tolist()
             for i, row in zip(self._cgid[z].tolist(), rows.tolist()):
+                if not i & 4095 and deadline is not None and time.monotonic() > deadline:
+                    from .iteration import LimitReached
+
+                    raise LimitReached("time limit")
                 out = []
                 for st, w in zip(cs, row):
                     if w:
@@ -1061,9 +1066,20 @@ class FastDAG:
             got = lay.acols[a] = np.nonzero(lay.slot_a == a)[0].tolist()
         return got
 
-    def to_reference(self):
-        """Return a ``BeliefDAG`` with the same state (for the exact fallback and tests)."""
-        from .iteration import BeliefDAG
+    def to_reference(self, deadline: float | None = None):
+        """Return a ``BeliefDAG`` with the same state (for the exact fallback and tests).
+
+        On a large DAG this takes seconds, so it checks ``deadline`` every 4096 nodes and
+        raises ``LimitReached("time limit")`` past it (this DAG is left as it was)."""
+        from .iteration import BeliefDAG, LimitReached
+
+        def edges():
+            out = []
+            for i in range(len(self.nodes)):
+                if not i & 4095 and deadline is not None and time.monotonic() > deadline:
+                    raise LimitReached("time limit")
+                out.append(self._edges_of(i))
+            return out
 
         ref = BeliefDAG.__new__(BeliefDAG)
         ref.problem, ref.im, ref.D, ref.L = self.problem, IntModel(self.problem), self.D, self.L
@@ -1072,15 +1088,19 @@ class FastDAG:
         ref.corners, ref.Mc = self.corners, self.Mc
         ref._cint = None if self.corners is None else {
             s: v.numerator * (self.Mc // v.denominator) for s, v in self.corners.items()}
-        ref.nodes = list(self.nodes)
+        ref.nodes = list(self._all_keys(deadline))
         ref.index = {key: i for i, key in enumerate(ref.nodes)}
         ref.is_target = [bool(x) for x in self._tgt]
-        ref.edges = [self._edges_of(i) for i in range(len(ref.nodes))]
+        ref.edges = edges()
         ref.k = self.k
         ref.roots = self.roots
         ref.layers = [list(x) for x in self.layers]
-        ref.vals = [{i: self._val(self.k - r, p) for p, i in enumerate(ref.layers[self.k - r])}
-                    for r in range(self.k + 1)]
+        ref.vals = []
+        for r in range(self.k + 1):
+            if deadline is not None and time.monotonic() > deadline:
+                raise LimitReached("time limit")
+            ref.vals.append({i: self._val(self.k - r, p)
+                             for p, i in enumerate(ref.layers[self.k - r])})
         ref._dpow = list(self._dpow)
         return ref
 

@@ -726,7 +726,7 @@ def algorithm1(problem, win, chain, epsilon: Fraction, mode: str = "mult",
             try:
                 dag.advance(deadline, max_beliefs)
             except NeedReference:  # the fast engine hands over to the reference one
-                dag, fast = dag.to_reference(), False
+                dag, fast = dag.to_reference(deadline), False
                 dag.advance(deadline, max_beliefs)
         except LimitReached as e:
             reason = e.reason

@@ -209,3 +209,19 @@ def test_split_initial_belief(tmp_path):
     assert win.almost_sure
     both(problem, win, chain, max_k=5, exact_closure=False)
     assert both(problem, win, chain, max_k=5).lower == F(1, 2)
+
+
+def test_hand_over_respects_the_deadline():
+    """The conversion to the reference engine takes seconds on a large DAG: past the
+    deadline it raises LimitReached and leaves the fast DAG as it was (still usable)."""
+    import time
+
+    p = grid(True)
+    res = algorithm1(p, *_prep(p), F(1, 10), max_k=7)
+    dag = res.dag
+    assert isinstance(dag, fastiter.FastDAG)
+    with pytest.raises(iteration.LimitReached, match="time limit"):
+        dag.to_reference(deadline=time.monotonic() - 1)
+    ref = dag.to_reference(deadline=time.monotonic() + 600)
+    assert ref.root_values() == dag.root_values()
+    assert len(ref.nodes) == len(dag.nodes) and ref.layers == [list(x) for x in dag.layers]
