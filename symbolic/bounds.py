@@ -635,10 +635,20 @@ class _Lower:
     points.
     """
 
-    def __init__(self, m: _Model, corner: np.ndarray):
+    def __init__(self, m: _Model, corner: np.ndarray, fib: np.ndarray | None = None):
         self.m = m
         self.corner = corner
         self.cz = {z: corner[st] for z, st in m.cls.items()}
+        # the fast informed bound (``_float_fib``: actions x states, or None): per class the
+        # rows of its enabled actions, L_FIB(b) = min over them of row·b
+        self.fib = fib
+        self.fz = {}
+        if fib is not None:
+            for z, st in m.cls.items():
+                acts = list(m.enabled[z])
+                if acts and z not in m.tobs:
+                    f = fib[np.ix_(acts, st)]
+                    self.fz[z] = np.where(np.isfinite(f), f, 1e300)
         self.pts = {z: _PointRows(len(st)) for z, st in m.cls.items()}
         self.beliefs: dict[int, list] = {z: [] for z in m.cls}  # (u, x) of every point
         self.value: dict[int, list] = {z: [] for z in m.cls}
@@ -663,7 +673,10 @@ class _Lower:
                 if len(self._nm) > 200_000:
                     self._nm = {}
                 nm = self._nm[b.u] = ~support_bits(b.idx, self.pts[b.z].w)
-            got = b.lo = [0, 0.0, float(self.cz[b.z] @ b.x), self, -1, -1, None, nm]
+            base = float(self.cz[b.z] @ b.x)
+            f = self.fz.get(b.z)
+            fb = base if f is None else max(base, float((f @ b.x).min()))
+            got = b.lo = [0, 0.0, base, self, -1, -1, None, nm, fb]
         return got
 
     def __call__(self, b: _Belief) -> float:
@@ -683,7 +696,8 @@ class _Lower:
                 got[1] = float(v[0])
                 got[4] = int(r[0])
             got[0] = pr.nlog
-        return got[2] + got[1]
+        v = got[2] + got[1]
+        return v if v >= got[8] else got[8]
 
     def many(self, bs: list) -> list[float]:
         """Return [L(b) for b in bs], the rows new to the beliefs of one observation class
@@ -704,7 +718,7 @@ class _Lower:
                 else:
                     g.append(i)
             else:
-                out[i] = got[2] + got[1]
+                out[i] = max(got[2] + got[1], got[8])
         if not groups:
             return out
         with np.errstate(invalid="ignore"):
@@ -733,7 +747,7 @@ class _Lower:
                         g[1] = vv
                         g[4] = rv
                     g[0] = n
-                    out[i] = g[2] + g[1]
+                    out[i] = max(g[2] + g[1], g[8])
         return out
 
     def witness(self, b: _Belief) -> int:
@@ -900,6 +914,82 @@ def _float_corners(problem, good: set[int], budget_s: float = 5.0) -> np.ndarray
         if it % 256 == 0 and time.monotonic() - t0 > budget_s:
             break
     return v
+
+
+FIB = False  # the lower bound is max(sawtooth, fast informed bound) (A/B runs: False)
+
+
+def _float_fib(problem, good: set[int], fv: np.ndarray, budget_s: float = 5.0,
+               tol: float = 1e-9) -> np.ndarray:
+    """The fast informed bound's α-vectors (floats, one row per action, over all states).
+
+    α_a(s) = c(s, a) + Σ_z min_{a'} Σ_{t: O(t) = z} δ(s, a, t)·α_{a'}(t) on the ``good``
+    (winning, non-target) states for their enabled actions, by value iteration from 0 (so
+    every iterate is a sub-solution of that operator); α = 0 on target states and α = fv
+    (the corners' H) on the other states; α_a(s) = +inf where a is not enabled in s.
+    """
+    n = problem.n_states
+    A = len(problem.actions)
+    target = problem.target
+    obs = problem.obs
+    base = np.array([0.0 if s in target else (np.inf if s in good else float(fv[s]))
+                     for s in range(n)])
+    gl = np.array(sorted(good), dtype=np.int64)
+    if not len(gl):
+        return np.tile(base, (A, 1))
+    import scipy.sparse as sp
+
+    # per action: rows = (s, z) pairs of good s enabling a, columns = non-target t
+    per = []
+    for a in range(A):
+        keys: dict = {}
+        ri, ci, pv, own, cost = [], [], [], [], []
+        for s in gl.tolist():
+            dist = problem.succ[s].get(a)
+            if dist is None:
+                continue
+            cost.append(float(problem.cost[s][a]))
+            own.append(s)
+            k0 = len(own) - 1
+            for t, q in dist:
+                if t in target:
+                    continue
+                key = (k0, obs[t])
+                r = keys.get(key)
+                if r is None:
+                    r = keys[key] = len(keys)
+                ri.append(r)
+                ci.append(t)
+                pv.append(float(q))
+        if not own:
+            continue
+        pair_s = np.zeros(len(keys), dtype=np.int64)
+        for (k0, _), r in keys.items():
+            pair_s[r] = k0
+        R = sp.csr_matrix((pv, (ri, ci)), shape=(len(keys), n))
+        per.append((a, np.array(own, dtype=np.int64), np.array(cost), R, pair_s))
+    cur = np.tile(base, (A, 1))
+    cur[:, gl] = np.inf
+    for a, own, cost, _, _ in per:
+        cur[a, own] = 0.0  # iterate 0 on the enabled (good s, a)
+    big = 1e300
+    t0 = time.monotonic()
+    for it in range(100000):
+        X = np.where(np.isfinite(cur), cur, big).T  # n x A
+        new = cur.copy()
+        for a, own, cost, R, pair_s in per:
+            Y = R @ X  # pairs x A
+            mz = Y.min(axis=1)
+            new[a, own] = cost + np.bincount(pair_s, weights=mz, minlength=len(own))
+        fin = np.isfinite(new)
+        diff = float(np.max(np.abs(new[fin] - cur[fin]))) if fin.any() else 0.0
+        cur = new
+        top = float(np.max(cur[fin])) if fin.any() else 0.0
+        if diff <= tol * (1.0 + top):
+            break
+        if it % 16 == 0 and time.monotonic() - t0 > budget_s:
+            break
+    return cur
 
 
 def _dyadic_down(x: float, rel: float = 1e-9) -> Fraction:
@@ -2253,7 +2343,9 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     bottom = _Bottom(m, win, upper, fv)
     upper.bottom = bottom
     stats["bottom"] = []
-    lower = _Lower(m, fv)
+    lower = _Lower(m, fv, _float_fib(problem, good, fv, 5.0 if deadline is None else max(
+        0.1, min(5.0, 0.1 * (deadline - time.monotonic())))) if FIB else None)
+    stats["t_fib"] = round(time.monotonic() - start, 3)
     search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
     # class controller, then the belief-anchor controller (bottom.anchor_controller: follows
     # the belief through anchors, falls back to the class controller's nodes; only when the
