@@ -17,6 +17,7 @@ from math import gcd, lcm
 import numpy as np
 
 _SMALL = 8  # up to this many points of one support are all evaluated exactly
+_FIB = -1  # a witness "fib": the successor is valued by max(Lc, L_FIB)
 
 
 class Failed(Exception):
@@ -117,8 +118,11 @@ class BoundsMixin:
                     self.pgroup[sup] = []
                     self.pbucket.setdefault(min(sup), []).append(sup)
                 self.pgroup[sup].append((w, d))
+        self._read_fib(sub.get("fib"))
         for i, wit in enumerate(self.pwit):
             for j in (wit or {}).values():
+                if j == _FIB and self.fib is None:
+                    raise Failed(f"point #{i}: a witness \"fib\", but no fib is given")
                 if j >= len(self.points):
                     raise Failed(f"point #{i}: witness point #{j}, but only "
                                  f"{len(self.points)} points exist")
@@ -129,6 +133,45 @@ class BoundsMixin:
         for u, sts in enumerate(self.sup):
             if not self.win[u]:
                 self.lbucket.setdefault(min(sts), []).append(sts)
+
+    def _read_fib(self, block) -> None:
+        """Read the fast informed bound: ``self.fib`` = {state: {action: integer}} over the
+        common denominator ``self.fm`` (also a multiple of the corners' cm), None without.
+        A listed state must be non-target and keyed by exactly its enabled actions."""
+        self.fib = None
+        if block is None:
+            return
+        vals = {}
+        for n, row in block.items():
+            s = self._state(n, "fib")
+            if s in self.target:
+                raise Failed(f"fib: target state ({n}) is listed (α is 0 there)")
+            r = {}
+            for an, v in row.items():
+                a = self.act_id.get(an)
+                if a is None:
+                    raise Failed(f"fib: unknown action [{an}] at ({n})")
+                r[a] = _rat(v)
+            if tuple(sorted(r)) != tuple(sorted(self.enabled[s])):
+                raise Failed(f"fib: the actions listed at ({n}) are not those enabled there")
+            vals[s] = r
+        self.fm = fm = lcm(self.cm, *(v.denominator for r in vals.values() for v in r.values()))
+        self.fib = {s: {a: v.numerator * (fm // v.denominator) for a, v in r.items()}
+                    for s, r in vals.items()}
+        self.fcorner = {s: k * (fm // self.cm) for s, k in self.cint_c.items()}
+
+    def _alpha(self, t: int, a: int) -> int:
+        """fm·α_a(t): the listed value, else fm·corner(t) (0 where none: targets)."""
+        row = self.fib.get(t)
+        return row[a] if row is not None else self.fcorner.get(t, 0)
+
+    def _fib_hat(self, w: dict[int, int]) -> Fraction | None:
+        """Σw·L_FIB(w/Σw) = min_{a ∈ En(b)} Σ_t w(t)·α_a(t) (homogeneous), None without fib."""
+        if self.fib is None:
+            return None
+        acts = self.enabled[next(iter(w))]  # the same on the observation class of b
+        best = min(sum(k * self._alpha(t, a) for t, k in w.items()) for a in acts)
+        return Fraction(best, self.fm)
 
     def _vector(self, i: int, vec: list, st: list[int], ns: int) -> dict[int, int]:
         """Return {model state: weight} of a point given as [[table index, weight], …]:
@@ -172,7 +215,7 @@ class BoundsMixin:
                 z = ids.get(zn)
                 if z is None:
                     raise Failed(f"point #{i}: witness for unknown observation {zn!r}")
-                out[(a, z)] = j
+                out[(a, z)] = _FIB if j == "fib" else j
         return out
 
     def _lift(self, w: dict[int, int], j: int | None) -> tuple[int, int]:
@@ -184,6 +227,9 @@ class BoundsMixin:
         """
         if j is None:
             return 0, 1
+        if j == _FIB:  # max(0, Σw·(L_FIB − Lc)(b)): L_j = max(Lc, L_FIB) ≤ max(L_saw, L_FIB)
+            d = self._fib_hat(w) - self._lc(w)
+            return (d.numerator, d.denominator) if d > 0 else (0, 1)
         dn, dd = self.pdelta[j]
         if dn <= 0:
             return 0, 1
@@ -271,6 +317,9 @@ class BoundsMixin:
                     if num * dn * bd > bn * den * dd:
                         bn, bd = num * dn, den * dd
         got = self._lc(w) + Fraction(bn, bd)
+        f = self._fib_hat(w)
+        if f is not None and f > got:  # max(L_saw, L_FIB) with a fib (symbolic/evidence.py)
+            got = f
         self.saw[key] = got
         return got
 
@@ -392,6 +441,45 @@ class BoundsMixin:
             if rhs is not None and lhs > rhs:
                 raise Failed(f"corner of ({self.sname(s)}) is {lhs / self.D}, above its backup "
                              f"{rhs / self.D}")
+
+    def ob_subsolution_fib(self):
+        """The fast informed bound's α-vectors satisfy, at every non-target state s of a
+        listed winning support and every a ∈ A({s}),
+
+            α_a(s) ≤ c(s,a) + Σ_z min_{a' ∈ En(z)} Σ_{t∈z, t∉T} P(s,a,t)·α_{a'}(t)
+
+        (α_a(t) = fib[t][a] where listed, else corners[t]; integers over fm, costs over L,
+        probabilities over D). symbolic/evidence.py: summing over s ∈ supp y with weights
+        y(s), L_FIB(y) ≤ y·α_a ≤ c(y,a) + Σ_z P(z|y,a)·L_FIB(y^{a,z}) for every belief y
+        inside a winning support and a ∈ A(supp y) ⊆ A({s}); so the concave hull of the
+        points, corners and L_FIB is a bounded sub-solution, 0 on target beliefs, and the
+        point check and the lower bound may use max(L_saw, L_FIB).
+        """
+        if self.fib is None:
+            return
+        obs = self.problem.obs
+        if "state_win" in self.cert:
+            states = sorted(self.sw_w)
+        else:
+            states = sorted({s for u, sts in enumerate(self.sup) if self.win[u] for s in sts})
+        D, L, fm = self.D, self.L, self.fm
+        for s in states:
+            if s in self.target:
+                continue
+            for a in self._acts(((s, 1),), {s: 1}):
+                groups: dict[int, list] = {}
+                for t, pr in self.pint[s][a]:
+                    if t not in self.target:
+                        groups.setdefault(obs[t], []).append((t, pr))
+                rhs = D * fm * self.cint[s][a]
+                for ts in groups.values():
+                    acts = self.enabled[ts[0][0]]
+                    rhs += L * min(sum(pr * self._alpha(t, b) for t, pr in ts) for b in acts)
+                lhs = D * L * self._alpha(s, a)
+                if lhs > rhs:
+                    raise Failed(f"fib: α[{self.problem.actions[a]}] at ({self.sname(s)}) is "
+                                 f"{Fraction(self._alpha(s, a), fm)}, above its backup "
+                                 f"{Fraction(rhs, D * L * fm)}")
 
     def ob_subsolution_points(self):
         """Every point (b, v) has a support inside one observation avoiding T, and

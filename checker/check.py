@@ -204,7 +204,9 @@ class _PaperChecker(StateWinMixin):
             sub, fsc = "subsolution" in cert, "fsc" in cert
             claim = cert["claim"]  # no controller found: the trivial upper ∞ needs no evidence
             dag = "upper_dag" in cert or not (fsc or claim["almost_sure"] and claim["upper"] == INF)
-            names += ["chain"] + ["subsolution-corners", "subsolution-points"] * sub
+            fib = sub and "fib" in cert["subsolution"]
+            names += ["chain"] + ["subsolution-corners"] * sub + ["subsolution-fib"] * fib
+            names += ["subsolution-points"] * sub
             names += ["lower_dag"] * ("lower_dag" in cert or not sub)
             names += ["subsolution-lower"] * sub + ["strategy_allowed"] * dag
             names += ["fsc-actions", "fsc-inductive", "fsc-reaches-target"] * fsc

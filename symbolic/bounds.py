@@ -661,6 +661,7 @@ class _Lower:
         self._buf = _Scratch(max((len(st) for st in m.cls.values()), default=1))
 
     rows = 0  # rows added or raised so far (any class): the version of L
+    fib_exact = None  # the exact FIB α {state: {action: Fraction}} behind ``fib`` (or None)
 
     def base(self, b: _Belief) -> float:
         return float(self.cz[b.z] @ b.x)
@@ -916,7 +917,7 @@ def _float_corners(problem, good: set[int], budget_s: float = 5.0) -> np.ndarray
     return v
 
 
-FIB = False  # the lower bound is max(sawtooth, fast informed bound) (A/B runs: False)
+FIB = True  # the lower bound is max(sawtooth, fast informed bound) (A/B runs: False)
 
 
 def _float_fib(problem, good: set[int], fv: np.ndarray, budget_s: float = 5.0,
@@ -990,6 +991,31 @@ def _float_fib(problem, good: set[int], fv: np.ndarray, budget_s: float = 5.0,
         if it % 16 == 0 and time.monotonic() - t0 > budget_s:
             break
     return cur
+
+
+def _fib(problem, win, m: "_Model", fv: np.ndarray, corners: dict, budget_s: float):
+    """Return (exact α {state: {action: Fraction}}, their floats actions x states) of the
+    fast informed bound (``_float_fib``, then ``lowercert.exact_fib``), or None."""
+    from .lowercert import exact_fib
+
+    t0 = time.monotonic()
+    good = _winning_states(win, problem.target)
+    fa = _float_fib(problem, good, fv, 0.5 * budget_s)
+    ex = exact_fib(problem, win, m, fa, corners,
+                   deadline=time.monotonic() + max(0.5 * budget_s, 2 * (time.monotonic() - t0)))
+    if ex is None:
+        return None
+    out = np.full(fa.shape, np.inf)
+    for s in range(problem.n_states):
+        row = ex.get(s)
+        if row is not None:
+            for a, v in row.items():
+                out[a, s] = float(v)
+        elif s in problem.target:
+            out[:, s] = 0.0
+        else:
+            out[list(problem.enabled(s)), s] = fv[s]
+    return ex, out
 
 
 def _dyadic_down(x: float, rel: float = 1e-9) -> Fraction:
@@ -2169,12 +2195,41 @@ def _verify_closed(problem, it, sub: SubSolution) -> bool:
     return True
 
 
+def verify_fib(problem, win, sub: SubSolution) -> bool:
+    """Whether ``sub.fib`` passes the FIB check of ``evidence.py`` (Fractions, every
+    enabled action at every non-target state of a winning support; listed states keyed
+    by exactly their enabled actions, none of them a target)."""
+    fib = sub.fib or {}
+    target = problem.target
+    if any(s in target or tuple(sorted(r)) != problem.enabled(s) for s, r in fib.items()):
+        return False
+
+    def alpha(t, a):
+        r = fib.get(t)
+        return r[a] if r is not None else Fraction(sub.corners.get(t, 0))
+
+    for s in _winning_states(win, target):
+        for a in problem.enabled(s):
+            groups: dict = {}
+            for t, p in problem.succ[s][a]:
+                if t not in target:
+                    groups.setdefault(problem.obs[t], []).append((t, p))
+            rhs = Fraction(problem.cost[s][a])
+            for z, ts in groups.items():
+                rhs += min(sum((p * alpha(t, b) for t, p in ts), Fraction(0))
+                           for b in problem.enabled(ts[0][0]))
+            if alpha(s, a) > rhs:
+                return False
+    return True
+
+
 def verify_subsolution(problem, win, sub: SubSolution) -> list[int]:
-    """Return the indices of points failing v ≤ min_{a∈Allow} [c + Σ P·L_saw] (exact, full L_saw)."""
+    """Return the indices of points failing v ≤ min_{a∈Allow} [c + Σ P·L_saw] (exact, full
+    L_saw; with ``sub.fib``: max(L_saw, L_FIB), and -1 first when the FIB check fails)."""
     from .beliefs import IntModel, canonical
 
     im = IntModel(problem)
-    bad = []
+    bad = [] if not sub.fib or verify_fib(problem, win, sub) else [-1]
     for i, (bel, v) in enumerate(sub.points):
         key = canonical(bel.items())
         u = frozenset(bel)
@@ -2272,7 +2327,10 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     corners, _h = exact_corners(problem, win, fv)
     stats["t_corners"] = round(time.monotonic() - start, 3)
     fv = np.array([float(corners.get(s, 0)) for s in range(problem.n_states)])
-    base_sub = SubSolution(corners=dict(corners), points=[])
+    fib = _fib(problem, win, m, fv, corners, 5.0 if deadline is None else max(
+        0.1, min(5.0, 0.1 * (deadline - time.monotonic())))) if FIB else None
+    stats["t_fib"] = round(time.monotonic() - start, 3)
+    base_sub = SubSolution(corners=dict(corners), points=[], fib=fib[0] if fib else None)
     best_lower = sum((pz * base_sub.value(dict(b)) for pz, b in problem.initial_beliefs),
                      Fraction(0))
     best_sub = base_sub
@@ -2343,9 +2401,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     bottom = _Bottom(m, win, upper, fv)
     upper.bottom = bottom
     stats["bottom"] = []
-    lower = _Lower(m, fv, _float_fib(problem, good, fv, 5.0 if deadline is None else max(
-        0.1, min(5.0, 0.1 * (deadline - time.monotonic())))) if FIB else None)
-    stats["t_fib"] = round(time.monotonic() - start, 3)
+    lower = _Lower(m, fv, fib[1] if fib else None)
+    lower.fib_exact = fib[0] if fib else None  # the lower check's FIB (lowercert.py)
     search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
     # class controller, then the belief-anchor controller (bottom.anchor_controller: follows
     # the belief through anchors, falls back to the class controller's nodes; only when the

@@ -32,6 +32,8 @@ from surecost import __version__
 from surecost.grammar.errors import ModelError
 from surecost.grammar.properties import DEFAULT_PROPERTY
 
+FIB_WITNESS = -1  # evidence.SubSolution.FIB: a witness entry "valued by L_FIB"
+
 Pair = tuple[int, frozenset]
 
 
@@ -381,12 +383,20 @@ def subsolution_block(problem, sub, cidx: dict[int, int] | None = None) -> dict:
         if wit is not None:
             w: dict[str, dict[str, int]] = {}
             for (a, z), j in sorted(wit[i].items()):
-                if j in new:
+                if j == FIB_WITNESS:  # valued by L_FIB
+                    w.setdefault(problem.actions[a], {})[problem.obs_names[z]] = "fib"
+                elif j in new:
                     w.setdefault(problem.actions[a], {})[problem.obs_names[z]] = new[j]
             pt["witness"] = w
         out.append(pt)
-    return {"corners": {name(s): q(v) for s, v in sorted(sub.corners.items())},
-            "points": out}
+    block = {"corners": {name(s): q(v) for s, v in sorted(sub.corners.items())},
+             "points": out}
+    fib = getattr(sub, "fib", None)
+    if fib:  # the fast informed bound: state -> action -> α_a(s) (evidence.SubSolution)
+        acts = problem.actions
+        block["fib"] = {name(s): {acts[a]: q(v) for a, v in sorted(row.items())}
+                        for s, row in sorted(fib.items())}
+    return block
 
 
 def fsc_block(problem, fsc, starts=()) -> dict:

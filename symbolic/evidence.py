@@ -41,6 +41,27 @@ almost-sure σ* (which plays only allowed actions, paper §4.2): L ≤ B^n L ≤
 E_σ*[cost of n steps] + max(v)·P_σ*(T not reached in n steps) → optCost. Hence
 ``lower`` = L_saw(b0) ≤ L(b0) ≤ optCost. (A sawtooth L itself is not concave, which is
 why the argument goes through the hull.)
+
+**Fast informed bound (optional ``fib``).** ``fib[s][a]`` = α_a(s) for some non-target
+states s, keyed by exactly the actions En(s) enabled in s; every other non-target state
+has α_a(s) = corners[s] for all a, target states α = 0. L_FIB(b) = min_{a ∈ En(b)} b·α_a
+(En is the same on an observation class, where every belief lives). The check, at every
+state s of a winning support and every a ∈ A({s}):
+
+    α_a(s) ≤ c(s, a) + Σ_z min_{a' ∈ En(z)} Σ_{t ∈ z, t ∉ T} δ(s, a, t)·α_{a'}(t).
+
+With it, L is redefined as the concave hull G of the points, the corners and the graph of
+L_FIB (generators (y, L_FIB(y)) for every belief y), and the point check may value a
+successor by max(L_saw, L_FIB) ≤ G. G ≤ B_A G at every belief b with a winning support:
+b = Σ μ_j b_j over generators with supp b_j ⊆ supp b (so only states of winning supports,
+Win being closed under subsets); points and corners as before; an FIB generator y and
+any a ∈ A(supp y) ⊆ A({s}) (s ∈ supp y) give, summing the check over s with weights y(s)
+and moving the min outside the sum,
+L_FIB(y) ≤ y·α_a ≤ c(y, a) + Σ_z min_{a'} Σ_s y(s)·Σ_{t∈z} δ(s,a,t)·α_{a'}(t)
+= c(y, a) + Σ_z P(z | y, a)·L_FIB(y^{a,z}) ≤ (B_A G)(y) before the min over a. States
+outside winning supports keep whatever α they have (H from the corners): they occur
+only in right-hand sides, where a larger value is harmless, and G stays bounded (every
+α is finite) and 0 on target beliefs. Hence ``lower`` = max(L_saw, L_FIB)(b0) ≤ optCost.
 """
 
 from __future__ import annotations
@@ -84,12 +105,39 @@ class SubSolution:
     # Optional, aligned with points: {(action, refined observation): point index j} (see
     # the class docstring); None: every successor is valued by the full sawtooth.
     witness: list[dict[tuple[int, int], int]] | None = None
+    # Optional fast informed bound (module docstring): {state: {action: α_a(s)}}; a
+    # witness entry FIB (= -1) values its successor by max(Lc, L_FIB) ≤ max(L_saw, L_FIB).
+    fib: dict[int, dict[int, Fraction]] | None = None
+
+    FIB = -1  # the witness of a successor valued by L_FIB
+
+    def fib_value(self, belief: dict[int, Fraction]) -> Fraction | None:
+        """Return L_FIB(b) = min_{a ∈ En(b)} Σ_s b(s)·α_a(s), or None without ``fib``."""
+        if not self.fib:
+            return None
+        acts = None
+        for s in belief:
+            got = self.fib.get(s)
+            if got is not None:
+                acts = tuple(got)
+                break
+        if acts is None:
+            return self.corner_value(belief)
+        best = None
+        for a in acts:
+            v = Fraction(0)
+            for s, p in belief.items():
+                row = self.fib.get(s)
+                v += p * (row[a] if row is not None else self.corners.get(s, Fraction(0)))
+            if best is None or v < best:
+                best = v
+        return best
 
     def corner_value(self, belief: dict[int, Fraction]) -> Fraction:
         return sum((p * self.corners.get(s, Fraction(0)) for s, p in belief.items()), Fraction(0))
 
     def value(self, belief: dict[int, Fraction]) -> Fraction:
-        """Return the sawtooth L_saw(b) (exact)."""
+        """Return the sawtooth L_saw(b), or max(L_saw, L_FIB)(b) with ``fib`` (exact)."""
         base = self.corner_value(belief)
         best = base
         for bi, vi in self.points:
@@ -104,4 +152,5 @@ class SubSolution:
                 cand = base + lam * (vi - self.corner_value(bi))
                 if cand > best:
                     best = cand
-        return best
+        f = self.fib_value(belief)
+        return best if f is None or f <= best else f

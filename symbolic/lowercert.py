@@ -61,6 +61,7 @@ import numpy as np
 from .evidence import SubSolution
 
 SCALE_BITS = 30
+FIBW = SubSolution.FIB  # the witness "valued by L_FIB"
 COMPILE_AT = 40  # compile a (support, action) update from its 40th use (see ``step``)
 
 
@@ -199,6 +200,27 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         v = Fraction(v)
         qc[s] = v.numerator * (Q // v.denominator)
     cz = {z: np.array([qc[int(s)] / Q for s in st]) for z, st in m.cls.items()}
+    # the fast informed bound (evidence.SubSolution.fib): Q·α per listed state, or None
+    fib = getattr(lower, "fib_exact", None)
+    fq = None if not fib else {
+        s: {a: int(v * Q) for a, v in row.items()} for s, row in fib.items()}
+    fib_cache: dict = {}
+
+    def fterm(ck) -> int:
+        """max(0, Q·(L_FIB − Lc)) at the successor with weights ck (homogeneous)."""
+        got = fib_cache.get(ck)
+        if got is None:
+            sts, ws = ck[0::2], ck[1::2]
+            rows = [fq.get(t) for t in sts]
+            acts = next((r for r in rows if r is not None), None)
+            got = 0
+            if acts is not None:
+                base = sum(w * qc[t] for t, w in zip(sts, ws))
+                f = min(sum(w * (r[a] if r is not None else qc[t])
+                            for t, w, r in zip(sts, ws, rows)) for a in acts)
+                got = max(0, f - base)
+            fib_cache[ck] = got
+        return got
     pts = []
     hints = getattr(lower, "hint", None)
     for z in m.cls:
@@ -437,11 +459,32 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                 if ok:
                     mine.update(got)
                     break
+            if not ok and fq is not None:
+                # each successor valued by the larger of its best sawtooth term and
+                # L_FIB − Lc (witness FIB): max(L_j, L_FIB) ≤ max(L_saw, L_FIB)
+                rhs, got = rhs0, {}
+                for _, g, ck in gs:
+                    z2 = obs[ck[0]]
+                    j, bn, bd = best(ck)
+                    lt = (Lsc * g * bn) // bd if j >= 0 else 0
+                    ft = Lsc * g * fterm(ck)
+                    if ft > lt:
+                        rhs += ft
+                        got[(a, z2)] = FIBW
+                    elif j >= 0:
+                        rhs += lt
+                        got[(a, z2)] = j
+                    if rhs >= lhs:
+                        ok = True
+                        break
+                if ok:
+                    mine.update(got)
             if not ok:
                 return False
         wit[i] = mine
         for j in set(mine.values()):
-            users.setdefault(j, set()).add(i)
+            if j != FIBW:
+                users.setdefault(j, set()).add(i)
         return True
 
     # the last check on this ``lower`` (same corners): key -> (vq, {(a, z): witness key}).
@@ -451,7 +494,7 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
     # grows with v_j) and the left side did not. It is marked a user of its witnesses, so
     # it is checked again if one of them is dropped now.
     memo = getattr(lower, "_checked", None)
-    if memo is None or memo[0] != Q or memo[1] != qc:
+    if memo is None or memo[0] != Q or memo[1] != qc or memo[3] is not fib:
         memo = None
     dirty = []
     reused = 0
@@ -460,6 +503,9 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         if old is not None and P[i][4] <= old[0]:
             ws = {}
             for k, kj in old[1].items():
+                if kj is None:  # valued by L_FIB (unchanged with the same fib)
+                    ws[k] = FIBW
+                    continue
                 j, oj = seen.get(kj), memo[2].get(kj)
                 if j is None or oj is None or P[j][4] < oj[0]:
                     ws = None
@@ -468,7 +514,8 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             if ws is not None:
                 wit[i] = ws
                 for j in set(ws.values()):
-                    users.setdefault(j, set()).add(i)
+                    if j != FIBW:
+                        users.setdefault(j, set()).add(i)
                 reused += 1
                 continue
         dirty.append(i)
@@ -503,14 +550,89 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             got = prep[3][key] = (vq, ({s: Fraction(w, W) for s, w in wd.items()},
                                        Fraction(vq, Q)))
         points.append(got[1])
-        witness.append({k: new[j] for k, j in wit[i].items() if alive[j]})
-    sub = SubSolution(corners=dict(corners), points=points, witness=witness)
+        witness.append({k: (FIBW if j == FIBW else new[j]) for k, j in wit[i].items()
+                        if j == FIBW or alive[j]})
+    sub = SubSolution(corners=dict(corners), points=points, witness=witness,
+                      fib=dict(fib) if fib else None)
     sub.stats = {"candidates": n, "kept": len(points), "rounds": rounds, "reused": reused}
     try:
         lower._prep = prep
         lower._cvecs = cvs
-        lower._checked = (Q, qc, {P[i][2]: (P[i][4], {k: P[j][2] for k, j in wit[i].items()})
-                                  for i in keep})
+        lower._checked = (Q, qc, {P[i][2]: (P[i][4], {
+            k: (None if j == FIBW else P[j][2]) for k, j in wit[i].items()}) for i in keep}, fib)
     except AttributeError:  # a read-only stand-in for _Lower: no memo
         pass
     return sub
+
+
+def exact_fib(problem, win, m, fa: np.ndarray, corners: dict[int, Fraction],
+              max_rounds: int = 200, deadline: float | None = None):
+    """Round the float FIB α-vectors (``bounds._float_fib``: actions x states) down to the
+    2^-30 grid and repair them in integers until, at every non-target state s of a winning
+    support and every action a enabled in s,
+
+        α_a(s) ≤ c(s, a) + Σ_z min_{a' ∈ En(z)} Σ_{t ∈ z, t ∉ T} δ(s, a, t)·α_{a'}(t)
+
+    holds exactly (``evidence.SubSolution``'s FIB check, for A({s}) = all enabled actions),
+    with α_a(t) = corners[t] at the other non-target states. Repair: α_a(s) ← the floor of
+    its right-hand side where it is above it, until nothing changes (the values only go
+    down and stay ≥ 0, so the loop ends; ``max_rounds`` caps it). Returns
+    {state: {action: Fraction}} or None (no convergence, or the deadline passed).
+    """
+    from .bounds import _winning_states
+
+    im = _intmodel(m)
+    D, Lsc = im.D, im.L
+    sc = 1 << SCALE_BITS
+    target = problem.target
+    good = sorted(_winning_states(win, target))
+    qc = {}
+    for s, v in corners.items():
+        v = Fraction(v) * sc
+        if v.denominator != 1:  # corners are on the 2^-30 grid or integers (exact_corners)
+            return None
+        qc[s] = int(v)
+    A: dict[int, dict[int, int]] = {}
+    for s in good:
+        row = {}
+        for a in problem.enabled(s):
+            x = float(fa[a, s])
+            y = x * (1 - 1e-9)
+            row[a] = math.floor(y * sc) if math.isfinite(y) and y > 0 else 0
+        A[s] = row
+    obs = problem.obs
+    en: dict[int, tuple] = {}
+    for s in range(problem.n_states):
+        en.setdefault(obs[s], problem.enabled(s))
+    # per (s, a): cost term and the successor groups [(z's actions, [(t, p)])]
+    plan = {}
+    for s in good:
+        for a in A[s]:
+            groups: dict[int, list] = {}
+            for t, p, z in im.trans[s][a]:
+                if t in target:
+                    continue
+                groups.setdefault(z, []).append((t, p))
+            plan[(s, a)] = (D * sc * im.cost[s][a], [(en[z], ts) for z, ts in groups.items()])
+
+    def val(t, a):
+        row = A.get(t)
+        return row[a] if row is not None else qc.get(t, 0)
+
+    for _ in range(max_rounds):
+        if deadline is not None and time.monotonic() > deadline:
+            return None
+        changed = False
+        for s in good:
+            row = A[s]
+            for a, cur in row.items():
+                c, groups = plan[(s, a)]
+                rhs = c
+                for acts, ts in groups:
+                    rhs += Lsc * min(sum(p * val(t, b) for t, p in ts) for b in acts)
+                if Lsc * D * cur > rhs:
+                    row[a] = rhs // (Lsc * D)
+                    changed = True
+        if not changed:
+            return {s: {a: Fraction(v, sc) for a, v in row.items()} for s, row in A.items()}
+    return None

@@ -74,8 +74,44 @@ def check_fsc(problem, fsc) -> F:
                 for pz, b in problem.initial_beliefs), F(0))
 
 
-def saw(sub, b: dict) -> F:
-    """L_saw(b) from the formula in evidence.py (every point)."""
+def fib_alpha(sub, t: int, a: int) -> F:
+    """α_a(t) of evidence.py: the listed value, else the corner (0 on targets)."""
+    row = (sub.fib or {}).get(t)
+    return row[a] if row is not None else sub.corners.get(t, F(0))
+
+
+def fib_value(problem, sub, b: dict) -> F | None:
+    """L_FIB(b) = min over the actions enabled in b of Σ b(s)·α_a(s); None without fib."""
+    if not getattr(sub, "fib", None):
+        return None
+    acts = set.intersection(*(set(problem.enabled(s)) for s in b))
+    return min(sum((p * fib_alpha(sub, s, a) for s, p in b.items()), F(0)) for a in acts)
+
+
+def check_fib(problem, win, sub) -> None:
+    """The FIB check of evidence.py at every state of a winning support, every enabled
+    action: α_a(s) ≤ c(s,a) + Σ_z min_{a'} Σ_{t∈z∖T} δ(s,a,t)·α_{a'}(t)."""
+    if not getattr(sub, "fib", None):
+        return
+    for s, row in sub.fib.items():
+        assert s not in problem.target and tuple(sorted(row)) == problem.enabled(s)
+    states = (set(win.w_states) if getattr(win, "state_level", False)
+              else set().union(*win.win))
+    for s in states - problem.target:
+        for a in problem.enabled(s):
+            parts: dict = {}
+            for t, q in problem.succ[s][a]:
+                if t not in problem.target:
+                    parts.setdefault(problem.obs[t], []).append((t, q))
+            rhs = problem.cost[s][a] + sum(
+                min(sum(q * fib_alpha(sub, t, a2) for t, q in ts) for a2 in problem.enabled(ts[0][0]))
+                for ts in parts.values())
+            assert fib_alpha(sub, s, a) <= rhs, (s, a)
+
+
+def saw(sub, b: dict, problem=None) -> F:
+    """L_saw(b) from the formula in evidence.py (every point); with ``problem`` and a
+    ``fib``: max(L_saw, L_FIB)(b)."""
     def lc(bel):
         return sum((p * sub.corners.get(s, F(0)) for s, p in bel.items()), F(0))
 
@@ -84,7 +120,8 @@ def saw(sub, b: dict) -> F:
     for bi, vi in sub.points:
         lam = min(b.get(s, F(0)) / p for s, p in bi.items())
         best = max(best, base + lam * (vi - lc(bi)))
-    return best
+    f = None if problem is None else fib_value(problem, sub, b)
+    return best if f is None else max(best, f)
 
 
 def successors(problem, b: dict, a: int):
@@ -109,7 +146,9 @@ def point_acts(problem, win, u):
 
 
 def check_subsolution(problem, win, sub) -> F:
-    """Verify v ≤ min_a [c + Σ P·L_saw(b^{a,z})] at points and corners; return L_saw(b0)."""
+    """Verify v ≤ min_a [c + Σ P·L_saw(b^{a,z})] at points and corners (max(L_saw, L_FIB)
+    and the FIB check with a ``fib``); return that value at b0."""
+    check_fib(problem, win, sub)
     for s in problem.target:
         assert sub.corners.get(s, 0) == 0
     for bi, vi in sub.points:
@@ -117,19 +156,20 @@ def check_subsolution(problem, win, sub) -> F:
         assert not u & problem.target and sum(bi.values()) == 1
         for a in point_acts(problem, win, u):
             c, kids = successors(problem, bi, a)
-            assert vi <= c + sum(p * saw(sub, k) for p, k in kids), (bi, vi, a)
+            assert vi <= c + sum(p * saw(sub, k, problem) for p, k in kids), (bi, vi, a)
     states = set().union(*win.win) - problem.target
     for s in states:
         for a in problem.enabled(s):  # every enabled action: stronger than any A ⊇ Allow
             c, kids = successors(problem, {s: F(1)}, a)
-            assert sub.corners.get(s, F(0)) <= c + sum(p * saw(sub, k) for p, k in kids)
-    return sum((pz * saw(sub, dict(b)) for pz, b in problem.initial_beliefs), F(0))
+            assert sub.corners.get(s, F(0)) <= c + sum(p * saw(sub, k, problem) for p, k in kids)
+    return sum((pz * saw(sub, dict(b), problem) for pz, b in problem.initial_beliefs), F(0))
 
 
 def check_witnesses(problem, win, sub) -> int:
     """Verify v ≤ c + Σ P·L_j(b^{a,z}) at every point with the recorded witness j of (a, z)
     (L_j = Lc plus point j's sawtooth term, Lc alone without an entry; evidence.py).
-    Return the number of successors valued by a witness point."""
+    Return the number of successors valued by a witness point (or by L_FIB: j = -1)."""
+    check_fib(problem, win, sub)
     if not sub.points:
         return 0
     assert sub.witness is not None and len(sub.witness) == len(sub.points)
@@ -145,7 +185,10 @@ def check_witnesses(problem, win, sub) -> int:
             for pz, k in kids:
                 val = lc(k)
                 j = wit.get((a, problem.obs[min(k)]))
-                if j is not None:
+                if j == -1:  # valued by L_FIB (SubSolution.FIB)
+                    val = max(val, fib_value(problem, sub, k))
+                    used += 1
+                elif j is not None:
                     bj, vj = sub.points[j]
                     lam = min(k.get(s, F(0)) / p for s, p in bj.items())
                     val += max(F(0), lam * (vj - lc(bj)))
@@ -320,6 +363,7 @@ def test_successor_caches_evicted_under_a_tiny_budget_keep_the_bounds_sound(monk
     """With a 20 kB budget the search drops its successor caches (and the support intern
     table) again and again; the bounds stay certified around the cheese maze's 23/5."""
     monkeypatch.setattr(B._Model, "SUCC_CACHE_BYTES", 20_000)
+    monkeypatch.setattr(B, "FIB", False)  # the FIB alone meets ε here: no search to evict
     seen = []
     real = B._Model.note_cached
 
