@@ -205,20 +205,44 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
     fq = None if not fib else {
         s: {a: int(v * Q) for a, v in row.items()} for s, row in fib.items()}
     fib_cache: dict = {}
+    fmat: dict = {}  # class -> (actions, Q·α / Q as floats: actions x class positions)
+
+    def fib_floats(z):
+        got = fmat.get(z)
+        if got is None:
+            st = m.cls[z].tolist()
+            acts = next((tuple(fq[t]) for t in st if t in fq), None)
+            mat = None if acts is None else np.array(
+                [[fq[t][a] / Q if t in fq else qc[t] / Q for t in st] for a in acts])
+            got = fmat[z] = (acts, mat)
+        return got
 
     def fterm(ck) -> int:
-        """max(0, Q·(L_FIB − Lc)) at the successor with weights ck (homogeneous)."""
+        """max(0, Q·(L_FIB − Lc)) at the successor with weights ck (homogeneous), or a
+        smaller non-negative integer (0 where floats show no gain; always sound: a lower
+        successor term only lowers the right-hand side). Floats choose the candidate
+        actions of the min (within 10^-6 of the float minimum); the value is exact over
+        them (the exact minimum is among them: float errors are ~10^-15 relative)."""
         got = fib_cache.get(ck)
         if got is None:
             sts, ws = ck[0::2], ck[1::2]
-            rows = [fq.get(t) for t in sts]
-            acts = next((r for r in rows if r is not None), None)
+            acts, mat = fib_floats(obs[sts[0]])
             got = 0
             if acts is not None:
-                base = sum(w * qc[t] for t, w in zip(sts, ws))
-                f = min(sum(w * (r[a] if r is not None else qc[t])
-                            for t, w, r in zip(sts, ws, rows)) for a in acts)
-                got = max(0, f - base)
+                pz = pos_cache.get(sts)
+                if pz is None:
+                    pz = pos_cache[sts] = pos[list(sts)]
+                xf = _floats(ws)
+                vals = mat[:, pz] @ xf
+                basef = float(cz[obs[sts[0]]][pz] @ xf)
+                fmin = float(vals.min())
+                if np.isfinite(fmin) and fmin > basef * (1 + 1e-9) + 1e-300:
+                    cand = [a for a, v in zip(acts, vals.tolist())
+                            if v <= fmin * (1 + 1e-6) + 1e-300]
+                    base = sum(w * qc[t] for t, w in zip(sts, ws))
+                    f = min(sum(w * (fq[t][a] if t in fq else qc[t])
+                                for t, w in zip(sts, ws)) for a in cand)
+                    got = max(0, f - base)
             fib_cache[ck] = got
         return got
     pts = []
@@ -450,35 +474,22 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                     if w is None:
                         w = best(ck)
                     j, bn, bd = w
-                    if j >= 0:
-                        rhs += (Lsc * g * bn) // bd
-                        got[(a, z2)] = j
-                        if rhs >= lhs:
-                            ok = True
-                            break
-                if ok:
-                    mine.update(got)
-                    break
-            if not ok and fq is not None:
-                # each successor valued by the larger of its best sawtooth term and
-                # L_FIB − Lc (witness FIB): max(L_j, L_FIB) ≤ max(L_saw, L_FIB)
-                rhs, got = rhs0, {}
-                for _, g, ck in gs:
-                    z2 = obs[ck[0]]
-                    j, bn, bd = best(ck)
                     lt = (Lsc * g * bn) // bd if j >= 0 else 0
-                    ft = Lsc * g * fterm(ck)
+                    # with the FIB: the larger of that term and L_FIB − Lc (witness FIB),
+                    # max(L_j, L_FIB) ≤ max(L_saw, L_FIB)
+                    ft = Lsc * g * fterm(ck) if fq is not None else 0
                     if ft > lt:
                         rhs += ft
                         got[(a, z2)] = FIBW
                     elif j >= 0:
                         rhs += lt
                         got[(a, z2)] = j
-                    if rhs >= lhs:
+                    if (j >= 0 or ft > 0) and rhs >= lhs:
                         ok = True
                         break
                 if ok:
                     mine.update(got)
+                    break
             if not ok:
                 return False
         wit[i] = mine

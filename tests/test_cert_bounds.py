@@ -746,3 +746,87 @@ def test_written_points_are_those_above_the_corners(raw, corners):
         tot = sum(k for _, k in p["belief"])
         assert {j: Fraction(k, tot) for j, k in p["belief"]} == b
         assert gcd(*(k for _, k in p["belief"])) == 1
+
+
+# -- the fast informed bound (symbolic/evidence.py, "Fast informed bound") ---------------
+
+@lru_cache(maxsize=None)
+def fib_cert(name: str = "cheese_large"):
+    """The search's own evidence (no closure) with the FIB: a ``fib`` block and points
+    whose witnesses name "fib" for some successors (cheese_large: 3 points, 2 such)."""
+    from test_bounds_core import _win
+
+    from surecost.symbolic import bounds as B
+
+    problem = api.problem_of(load_model(_path(name)), 'R{"unit"}min=? [F "goal"]')
+    win = _win(problem)
+    r = B.bounds(problem, win, Fraction(1, 10**6), "mult", time_limit=3, closure=False)
+    res = SimpleNamespace(problem=problem, win=win, chain=None, iteration=None, fsc=r.fsc,
+                          subsolution=r.subsolution, lower=r.lower, upper=r.upper,
+                          epsilon=Fraction(1, 10**6), mode="mult", certified=r.certified)
+    cert = json.loads(json.dumps(build_certificate(problem, _path(name), {}, res)))
+    return cert, problem
+
+
+def _fib_witnesses(cert) -> int:
+    return sum(1 for pt in cert["subsolution"]["points"]
+               for by in pt.get("witness", {}).values() for j in by.values() if j == "fib")
+
+
+def test_fib_certificate_verifies_and_wrong_alpha_fails():
+    cert, problem = fib_cert()
+    rep = recheck(cert, "cheese_large", problem)
+    assert rep.verdict == VERIFIED, rep.lines()
+    assert status(rep)["subsolution-fib"] == "ok"
+    assert "fib" in cert["subsolution"] and _fib_witnesses(cert) > 0
+    fib = cert["subsolution"]["fib"]
+    s0 = sorted(fib)[0]
+    a0 = sorted(fib[s0])[0]
+    bad = copy.deepcopy(cert)  # one α far above its backup
+    bad["subsolution"]["fib"][s0][a0] = "1000000"
+    assert failed(recheck(bad, "cheese_large", problem)) == "subsolution-fib"
+    bad = copy.deepcopy(cert)  # a listed state must carry exactly its enabled actions
+    del bad["subsolution"]["fib"][s0][a0]
+    if not bad["subsolution"]["fib"][s0]:
+        del bad["subsolution"]["fib"][s0]
+        bad["subsolution"]["fib"][problem.state_name(min(problem.target))] = {a0: "0"}
+    assert recheck(bad, "cheese_large", problem).verdict == NOT_VERIFIED
+    bad = copy.deepcopy(cert)  # α on a target state
+    bad["subsolution"]["fib"][problem.state_name(min(problem.target))] = dict(fib[s0])
+    assert failed(recheck(bad, "cheese_large", problem)) == "subsolution-corners"  # read there
+    bad = copy.deepcopy(cert)  # "fib" witnesses without the block
+    del bad["subsolution"]["fib"]
+    assert failed(recheck(bad, "cheese_large", problem)) == "subsolution-corners"
+    # the old format: no fib block, no "fib" witness, no new obligation
+    old, _ = bounds_cert("cheese_small")
+    rep = recheck(old, "cheese_small", problem=None)
+    assert rep.verdict == VERIFIED and "subsolution-fib" not in status(rep)
+
+
+def test_fib_lower_is_sound_and_above_the_corners():
+    """L_FIB ≤ the exact optimum at the root, ≥ the corner bound (up to rounding),
+    and every α passes the independent Fraction check (bounds.verify_fib)."""
+    from test_bounds_core import _win, check_fib
+
+    from surecost.symbolic import bounds as B
+
+    for name, opt in (("cheese_large", Fraction(44, 7)), ("cheese_small", Fraction(23, 5)),
+                      ("robot_ran", Fraction(29, 4))):
+        problem = api.problem_of(load_model(_path(name)), 'R{"unit"}min=? [F "goal"]')
+        win = _win(problem)
+        m = B._Model(problem, win)
+        good = B._winning_states(win, problem.target)
+        corners, _ = B.exact_corners(problem, win, B._float_corners(problem, good))
+        fv = [float(corners.get(s, 0)) for s in range(problem.n_states)]
+        ex, fa = B._fib(problem, win, m, __import__("numpy").array(fv), corners, 5.0)
+        sub = SubSolution(corners, [], fib=ex)
+        check_fib(problem, win, sub)
+        assert B.verify_fib(problem, win, sub)
+        b0 = dict(problem.initial_beliefs[0][1])
+        # (at a point belief both are the MDP value, up to the 10^-9 rounding of each)
+        assert sub.corner_value(b0) * (1 - Fraction(1, 10**7)) <= sub.fib_value(b0) <= opt, name
+        # a raised α is caught by the verifier
+        s, row = next(iter(ex.items()))
+        worse = {k: dict(v) for k, v in ex.items()}
+        worse[s][next(iter(row))] += 1000
+        assert not B.verify_fib(problem, win, SubSolution(corners, [], fib=worse))

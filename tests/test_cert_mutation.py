@@ -242,7 +242,7 @@ def test_mutants_are_all_killed():
 # all caught. Raising an FSC value or lowering a point can leave a valid (weaker) witness,
 # and an action swap is only generated where the new action is worse at some pair.
 BOUNDS_BASES = ["fig3", "cheese_small", "robot_ran", "rounds_half", "trap0", "leaves",
-                "witness", "named"]
+                "witness", "named", "fib"]
 BOUNDS_PER_BASE = 20
 
 
@@ -252,6 +252,11 @@ def _bounds_base(name):
     if name == "leaves":
         cert, problem, _, _ = valued_leaves_cert()
         return cert, problem, "robot_ran"
+    if name == "fib":  # the search's own evidence with a fib block and "fib" witnesses
+        from test_cert_bounds import fib_cert
+
+        cert, problem = fib_cert("cheese_large")
+        return cert, problem, "cheese_large"
     if name in ("witness", "named"):  # every point names one witness point per successor
         from test_cert_bounds import named_points, witness_cert
 
@@ -290,6 +295,12 @@ def _swap_is_worse(c, problem, nd_i, new):
 
 
 WITNESS_OPS = ["witness_range", "witness_name", "witness_drop"]
+# the fib block (symbolic/evidence.py, "Fast informed bound"): an α far above its backup
+# (its state is winning), an α on a target state, a listed state missing one of its enabled
+# actions or naming an unknown one, the block dropped under "fib" witnesses. Applied to the
+# fib base only: the search's points are not tight (values rounded down, L grown since),
+# so the operators that rely on tight evidence (point_up, witness_drop) do not apply there.
+FIB_OPS = ["fib_up", "fib_target", "fib_action", "fib_drop"]
 
 
 def mutate_bounds(c, problem, rng: random.Random, ops=None):
@@ -349,6 +360,26 @@ def mutate_bounds(c, problem, rng: random.Random, ops=None):
                 pt["witness"][an][zn + "0"] = pt["witness"][an].pop(zn)
         else:
             pt["witness"] = {}
+    elif op in FIB_OPS:
+        fib = (sub or {}).get("fib")
+        if not fib:
+            return None
+        sn = rng.choice(sorted(fib))
+        if op == "fib_up":
+            an = rng.choice(sorted(fib[sn]))
+            fib[sn][an] = _q(Fraction(fib[sn][an]) + 10**6)
+        elif op == "fib_target":
+            fib[rng.choice(target)] = dict(fib[sn])
+        elif op == "fib_action":
+            if len(fib[sn]) > 1 and rng.random() < 0.5:
+                del fib[sn][rng.choice(sorted(fib[sn]))]
+            else:
+                fib[sn][rng.choice(sorted(fib[sn])) + "0"] = "0"
+        else:
+            if not any(j == "fib" for pt in sub["points"] for by in pt.get("witness", {}).values()
+                       for j in by.values()):
+                return None
+            del sub["fib"]
     elif op == "corner_target":
         if not sub:
             return None
@@ -425,7 +456,8 @@ def test_bounds_mutants_are_all_killed():
         actions = [a for a in problem.actions if a] or ["zz"]
         assert recheck(cert, name, problem, model).verdict == "VERIFIED", base
         made = 0
-        first = list(BOUNDS_OPS + WITNESS_OPS)  # each operator once where it applies
+        # each operator once where it applies (the fib base: the fib operators only)
+        first = list(FIB_OPS if base == "fib" else BOUNDS_OPS + WITNESS_OPS)
         while made < BOUNDS_PER_BASE or first:
             if first:
                 m = mutate_bounds(cert, problem, rng, [first.pop()])
@@ -433,6 +465,8 @@ def test_bounds_mutants_are_all_killed():
             elif rng.random() < 0.75:  # the witness bases: mostly the witness operators
                 ops = WITNESS_OPS if base in ("witness", "named") and rng.random() < 0.6 \
                     else None
+                if base == "fib":
+                    ops = FIB_OPS
                 m = mutate_bounds(cert, problem, rng, ops)
                 m = m and (m[0], m[1], model)
             else:  # the old operators on the new certificates
@@ -446,8 +480,8 @@ def test_bounds_mutants_are_all_killed():
             made += 1
             total += 1
     assert total >= 100, total
-    assert all(per_op[op] for op in BOUNDS_OPS + WITNESS_OPS), [
-        op for op in BOUNDS_OPS + WITNESS_OPS if not per_op[op]]
+    assert all(per_op[op] for op in BOUNDS_OPS + WITNESS_OPS + FIB_OPS), [
+        op for op in BOUNDS_OPS + WITNESS_OPS + FIB_OPS if not per_op[op]]
     print(f"\nbounds mutants: {total}, none VERIFIED; per operator: "
           f"{dict(sorted(per_op.items()))}")
 
