@@ -17,9 +17,11 @@ Three stages, the first two in floats (numpy), the last one exact:
    from the roots, most-likely-state actions, nearest-anchor transitions, improvement
    rounds; falls back to the class nodes; options ``ANCHOR_OPTS``) is added when it is
    better at the roots. Each stage has its own share of the time limit.
-2. **Point-based search** (HSVI / Goal-HSVI, reversed for costs). The lower bound is the
-   sawtooth L_saw over belief points with the corners (exactly
-   :meth:`evidence.SubSolution.value`); the upper bound is min_n b·α_n over the nodes of a
+2. **Point-based search** (HSVI / Goal-HSVI, reversed for costs). The lower bound is
+   max(L_saw, L_FIB): the sawtooth L_saw over belief points with the corners, and the fast
+   informed bound L_FIB(b) = min_a b·α_a (``FIB``; α by value iteration from 0 over the
+   winning states, ``_float_fib``, rounded down and repaired exactly by
+   ``lowercert.exact_fib`` before the search; exactly :meth:`evidence.SubSolution.value`); the upper bound is min_n b·α_n over the nodes of a
    finite-state controller. A point backup at b adds the point (b, min_a Q_L(b, a)) and a
    node (a*, next[z] = the best existing node for b^{a*,z}) with
    α(s) = c(s, a*) + Σ_t δ(s, a*, t)·α_{next[O(t)]}(t). Trials from b0: action by the lower
@@ -46,7 +48,8 @@ Three stages, the first two in floats (numpy), the last one exact:
    values rounded down to the 2^-30 grid, beliefs to integer weights with 31 significant
    bits per entry (support kept), then v ≤ min_{a ∈ Allow} [c(b, a) + Σ_z P(z|b,a)·L_j(b^{a,z})]
    checked in integers, where L_j is the corners plus the sawtooth term of one
-   float-chosen *witness* point j (L_j ≤ L_saw, so passing implies the full check);
+   float-chosen *witness* point j, or max(Lc, L_FIB) (witness FIB) where that is larger
+   (both ≤ max(L_saw, L_FIB), so passing implies the full check);
    failing points are dropped until a fixpoint (dropping lowers those terms). The
    witnesses go into the certificate, so the checker does one interpolation per successor.
    The first choice of witness is the point the search used for that successor when it

@@ -36,6 +36,12 @@ terms of an action are summed from the point's own weights (Σ_s w(s)·[Q·D·C(
 L·Σ_{t ∉ T} P(s, a, t)·Qcorner(t)], the same integer as over the successors), so an
 action that passes on them needs no successor beliefs.
 
+Fast informed bound (``lower.fib_exact``, from :func:`exact_fib`): each successor's term is
+the larger of its witness term and max(0, Q·(L_FIB − Lc)) (homogeneous, integers: Q·α are
+integers; witness ``SubSolution.FIB``), so (*) is checked with max(L_j, L_FIB) ≤
+max(L_saw, L_FIB) (``evidence.SubSolution``'s FIB argument; the α check itself is
+:func:`exact_fib`'s and the checker's ``subsolution-fib``).
+
 Dropping a failing point can only lower the witness terms of points that used it, so
 those are checked again until a fixpoint (the surviving points pass with surviving
 witnesses only).
