@@ -923,32 +923,21 @@ def _float_corners(problem, good: set[int], budget_s: float = 5.0) -> np.ndarray
 FIB = True  # the lower bound is max(sawtooth, fast informed bound) (A/B runs: False)
 
 
-def _float_fib(problem, good: set[int], fv: np.ndarray, budget_s: float = 5.0,
-               tol: float = 1e-9) -> np.ndarray:
-    """The fast informed bound's α-vectors (floats, one row per action, over all states).
-
-    α_a(s) = c(s, a) + Σ_z min_{a'} Σ_{t: O(t) = z} δ(s, a, t)·α_{a'}(t) on the ``good``
-    (winning, non-target) states for their enabled actions, by value iteration from 0 (so
-    every iterate is a sub-solution of that operator); α = 0 on target states and α = fv
-    (the corners' H) on the other states; α_a(s) = +inf where a is not enabled in s.
-    """
-    n = problem.n_states
-    A = len(problem.actions)
-    target = problem.target
-    obs = problem.obs
-    base = np.array([0.0 if s in target else (np.inf if s in good else float(fv[s]))
-                     for s in range(n)])
-    gl = np.array(sorted(good), dtype=np.int64)
-    if not len(gl):
-        return np.tile(base, (A, 1))
+def _fib_plan(problem, good) -> list:
+    """Per action a: (a, good states enabling a, their costs, R, pair_s) with R the sparse
+    (pairs (s, z) x states) matrix of δ(s, a, t) for non-target t in z, pair_s the pair's
+    row in the states (the FIB operator's data, :func:`_fib_apply`)."""
     import scipy.sparse as sp
 
-    # per action: rows = (s, z) pairs of good s enabling a, columns = non-target t
+    n = problem.n_states
+    target = problem.target
+    obs = problem.obs
+    gl = sorted(good)
     per = []
-    for a in range(A):
+    for a in range(len(problem.actions)):
         keys: dict = {}
         ri, ci, pv, own, cost = [], [], [], [], []
-        for s in gl.tolist():
+        for s in gl:
             dist = problem.succ[s].get(a)
             if dist is None:
                 continue
@@ -972,19 +961,43 @@ def _float_fib(problem, good: set[int], fv: np.ndarray, budget_s: float = 5.0,
             pair_s[r] = k0
         R = sp.csr_matrix((pv, (ri, ci)), shape=(len(keys), n))
         per.append((a, np.array(own, dtype=np.int64), np.array(cost), R, pair_s))
+    return per
+
+
+def _fib_apply(per: list, cur: np.ndarray) -> np.ndarray:
+    """One application of the FIB operator to ``cur`` (actions x states, +inf where not
+    enabled) on the rows of ``per``; the other entries are copied."""
+    X = np.where(np.isfinite(cur), cur, 1e300).T  # n x A
+    new = cur.copy()
+    for a, own, cost, R, pair_s in per:
+        mz = (R @ X).min(axis=1)
+        new[a, own] = cost + np.bincount(pair_s, weights=mz, minlength=len(own))
+    return new
+
+
+def _float_fib(problem, good: set[int], fv: np.ndarray, budget_s: float = 5.0,
+               tol: float = 1e-9) -> np.ndarray:
+    """The fast informed bound's α-vectors (floats, one row per action, over all states).
+
+    α_a(s) = c(s, a) + Σ_z min_{a'} Σ_{t: O(t) = z} δ(s, a, t)·α_{a'}(t) on the ``good``
+    (winning, non-target) states for their enabled actions, by value iteration from 0 (so
+    every iterate is a sub-solution of that operator); α = 0 on target states and α = fv
+    (the corners' H) on the other states; α_a(s) = +inf where a is not enabled in s.
+    """
+    n = problem.n_states
+    A = len(problem.actions)
+    target = problem.target
+    base = np.array([0.0 if s in target else (np.inf if s in good else float(fv[s]))
+                     for s in range(n)])
+    if not good:
+        return np.tile(base, (A, 1))
+    per = _fib_plan(problem, good)
     cur = np.tile(base, (A, 1))
-    cur[:, gl] = np.inf
-    for a, own, cost, _, _ in per:
+    for a, own, _, _, _ in per:
         cur[a, own] = 0.0  # iterate 0 on the enabled (good s, a)
-    big = 1e300
     t0 = time.monotonic()
     for it in range(100000):
-        X = np.where(np.isfinite(cur), cur, big).T  # n x A
-        new = cur.copy()
-        for a, own, cost, R, pair_s in per:
-            Y = R @ X  # pairs x A
-            mz = Y.min(axis=1)
-            new[a, own] = cost + np.bincount(pair_s, weights=mz, minlength=len(own))
+        new = _fib_apply(per, cur)
         fin = np.isfinite(new)
         diff = float(np.max(np.abs(new[fin] - cur[fin]))) if fin.any() else 0.0
         cur = new

@@ -591,12 +591,13 @@ def exact_fib(problem, win, m, fa: np.ndarray, corners: dict[int, Fraction],
         α_a(s) ≤ c(s, a) + Σ_z min_{a' ∈ En(z)} Σ_{t ∈ z, t ∉ T} δ(s, a, t)·α_{a'}(t)
 
     holds exactly (``evidence.SubSolution``'s FIB check, for A({s}) = all enabled actions),
-    with α_a(t) = corners[t] at the other non-target states. Repair: α_a(s) ← the floor of
+    with α_a(t) = corners[t] at the other non-target states (rows screened in floats,
+    the doubtful ones checked in integers, see the loop). Repair: α_a(s) ← the floor of
     its right-hand side where it is above it, until nothing changes (the values only go
     down and stay ≥ 0, so the loop ends; ``max_rounds`` caps it). Returns
     {state: {action: Fraction}} or None (no convergence, or the deadline passed).
     """
-    from .bounds import _winning_states
+    from .bounds import _fib_apply, _fib_plan, _winning_states
 
     im = _intmodel(m)
     D, Lsc = im.D, im.L
@@ -609,28 +610,43 @@ def exact_fib(problem, win, m, fa: np.ndarray, corners: dict[int, Fraction],
         if v.denominator != 1:  # corners are on the 2^-30 grid or integers (exact_corners)
             return None
         qc[s] = int(v)
+    nA = len(problem.actions)
+    # the float copy of the current α (actions x states, +inf where not enabled): the
+    # screen below; targets 0, states outside ``good`` their corners
+    F = np.full((nA, problem.n_states), np.inf)
+    F[:, sorted(target)] = 0.0
+    gset = set(good)
+    for s in range(problem.n_states):
+        if s not in gset and s not in target:
+            F[list(problem.enabled(s)), s] = qc.get(s, 0) / sc
     A: dict[int, dict[int, int]] = {}
     for s in good:
         row = {}
         for a in problem.enabled(s):
             x = float(fa[a, s])
-            y = x * (1 - 1e-9)
+            y = x * (1 - 1e-8)  # (slack for the float screen: ~10^-8·c relative)
             row[a] = math.floor(y * sc) if math.isfinite(y) and y > 0 else 0
+            F[a, s] = row[a] / sc
         A[s] = row
+    per = _fib_plan(problem, gset)
     obs = problem.obs
     en: dict[int, tuple] = {}
     for s in range(problem.n_states):
         en.setdefault(obs[s], problem.enabled(s))
-    # per (s, a): cost term and the successor groups [(z's actions, [(t, p)])]
-    plan = {}
-    for s in good:
-        for a in A[s]:
+    # per (s, a), built when first checked: cost term and the successor groups
+    # [(z's actions, [(t, p)])]
+    plans: dict = {}
+
+    def plan_of(s, a):
+        got = plans.get((s, a))
+        if got is None:
             groups: dict[int, list] = {}
             for t, p, z in im.trans[s][a]:
-                if t in target:
-                    continue
-                groups.setdefault(z, []).append((t, p))
-            plan[(s, a)] = (D * sc * im.cost[s][a], [(en[z], ts) for z, ts in groups.items()])
+                if t not in target:
+                    groups.setdefault(z, []).append((t, p))
+            got = plans[(s, a)] = (D * sc * im.cost[s][a],
+                                   [(en[z], ts) for z, ts in groups.items()])
+        return got
 
     def val(t, a):
         row = A.get(t)
@@ -639,16 +655,28 @@ def exact_fib(problem, win, m, fa: np.ndarray, corners: dict[int, Fraction],
     for _ in range(max_rounds):
         if deadline is not None and time.monotonic() > deadline:
             return None
+        # floats choose which rows to check exactly: a row whose float backup is above
+        # its value by a relative 10^-11 (float errors of these sums of non-negative
+        # terms are ~10^-15) holds exactly; the others are checked (and repaired) in
+        # integers. A round that changes nothing has screened or checked every row on the
+        # final values (the checker, bounds.verify_fib and the tests re-check exactly).
+        new = _fib_apply(per, F)
+        sus = (F > 0) & ~(new >= F * (1 + 1e-11))
         changed = False
-        for s in good:
+        for k, s in enumerate(good):
+            if deadline is not None and (k & 255) == 0 and time.monotonic() > deadline:
+                return None
             row = A[s]
             for a, cur in row.items():
-                c, groups = plan[(s, a)]
+                if not sus[a, s]:
+                    continue
+                c, groups = plan_of(s, a)
                 rhs = c
                 for acts, ts in groups:
                     rhs += Lsc * min(sum(p * val(t, b) for t, p in ts) for b in acts)
                 if Lsc * D * cur > rhs:
                     row[a] = rhs // (Lsc * D)
+                    F[a, s] = row[a] / sc
                     changed = True
         if not changed:
             return {s: {a: Fraction(v, sc) for a, v in row.items()} for s, row in A.items()}
