@@ -17,9 +17,11 @@ Three stages, the first two in floats (numpy), the last one exact:
    from the roots, most-likely-state actions, nearest-anchor transitions, improvement
    rounds; falls back to the class nodes; options ``ANCHOR_OPTS``) is added when it is
    better at the roots. Each stage has its own share of the time limit.
-2. **Point-based search** (HSVI / Goal-HSVI, reversed for costs). The lower bound is the
-   sawtooth L_saw over belief points with the corners (exactly
-   :meth:`evidence.SubSolution.value`); the upper bound is min_n b·α_n over the nodes of a
+2. **Point-based search** (HSVI / Goal-HSVI, reversed for costs). The lower bound is
+   max(L_saw, L_FIB): the sawtooth L_saw over belief points with the corners, and the fast
+   informed bound L_FIB(b) = min_a b·α_a (``FIB``; α by value iteration from 0 over the
+   winning states, ``_float_fib``, rounded down and repaired exactly by
+   ``lowercert.exact_fib`` before the search; exactly :meth:`evidence.SubSolution.value`); the upper bound is min_n b·α_n over the nodes of a
    finite-state controller. A point backup at b adds the point (b, min_a Q_L(b, a)) and a
    node (a*, next[z] = the best existing node for b^{a*,z}) with
    α(s) = c(s, a*) + Σ_t δ(s, a*, t)·α_{next[O(t)]}(t). Trials from b0: action by the lower
@@ -46,7 +48,8 @@ Three stages, the first two in floats (numpy), the last one exact:
    values rounded down to the 2^-30 grid, beliefs to integer weights with 31 significant
    bits per entry (support kept), then v ≤ min_{a ∈ Allow} [c(b, a) + Σ_z P(z|b,a)·L_j(b^{a,z})]
    checked in integers, where L_j is the corners plus the sawtooth term of one
-   float-chosen *witness* point j (L_j ≤ L_saw, so passing implies the full check);
+   float-chosen *witness* point j, or max(Lc, L_FIB) (witness FIB) where that is larger
+   (both ≤ max(L_saw, L_FIB), so passing implies the full check);
    failing points are dropped until a fixpoint (dropping lowers those terms). The
    witnesses go into the certificate, so the checker does one interpolation per successor.
    The first choice of witness is the point the search used for that successor when it
@@ -635,10 +638,20 @@ class _Lower:
     points.
     """
 
-    def __init__(self, m: _Model, corner: np.ndarray):
+    def __init__(self, m: _Model, corner: np.ndarray, fib: np.ndarray | None = None):
         self.m = m
         self.corner = corner
         self.cz = {z: corner[st] for z, st in m.cls.items()}
+        # the fast informed bound (``_float_fib``: actions x states, or None): per class the
+        # rows of its enabled actions, L_FIB(b) = min over them of row·b
+        self.fib = fib
+        self.fz = {}
+        if fib is not None:
+            for z, st in m.cls.items():
+                acts = list(m.enabled[z])
+                if acts and z not in m.tobs:
+                    f = fib[np.ix_(acts, st)]
+                    self.fz[z] = np.where(np.isfinite(f), f, 1e300)
         self.pts = {z: _PointRows(len(st)) for z, st in m.cls.items()}
         self.beliefs: dict[int, list] = {z: [] for z in m.cls}  # (u, x) of every point
         self.value: dict[int, list] = {z: [] for z in m.cls}
@@ -651,6 +664,7 @@ class _Lower:
         self._buf = _Scratch(max((len(st) for st in m.cls.values()), default=1))
 
     rows = 0  # rows added or raised so far (any class): the version of L
+    fib_exact = None  # the exact FIB α {state: {action: Fraction}} behind ``fib`` (or None)
 
     def base(self, b: _Belief) -> float:
         return float(self.cz[b.z] @ b.x)
@@ -663,7 +677,10 @@ class _Lower:
                 if len(self._nm) > 200_000:
                     self._nm = {}
                 nm = self._nm[b.u] = ~support_bits(b.idx, self.pts[b.z].w)
-            got = b.lo = [0, 0.0, float(self.cz[b.z] @ b.x), self, -1, -1, None, nm]
+            base = float(self.cz[b.z] @ b.x)
+            f = self.fz.get(b.z)
+            fb = base if f is None else max(base, float((f @ b.x).min()))
+            got = b.lo = [0, 0.0, base, self, -1, -1, None, nm, fb]
         return got
 
     def __call__(self, b: _Belief) -> float:
@@ -683,7 +700,8 @@ class _Lower:
                 got[1] = float(v[0])
                 got[4] = int(r[0])
             got[0] = pr.nlog
-        return got[2] + got[1]
+        v = got[2] + got[1]
+        return v if v >= got[8] else got[8]
 
     def many(self, bs: list) -> list[float]:
         """Return [L(b) for b in bs], the rows new to the beliefs of one observation class
@@ -704,7 +722,7 @@ class _Lower:
                 else:
                     g.append(i)
             else:
-                out[i] = got[2] + got[1]
+                out[i] = max(got[2] + got[1], got[8])
         if not groups:
             return out
         with np.errstate(invalid="ignore"):
@@ -733,7 +751,7 @@ class _Lower:
                         g[1] = vv
                         g[4] = rv
                     g[0] = n
-                    out[i] = g[2] + g[1]
+                    out[i] = max(g[2] + g[1], g[8])
         return out
 
     def witness(self, b: _Belief) -> int:
@@ -900,6 +918,120 @@ def _float_corners(problem, good: set[int], budget_s: float = 5.0) -> np.ndarray
         if it % 256 == 0 and time.monotonic() - t0 > budget_s:
             break
     return v
+
+
+FIB = True  # the lower bound is max(sawtooth, fast informed bound) (A/B runs: False)
+
+
+def _fib_plan(problem, good) -> list:
+    """Per action a: (a, good states enabling a, their costs, R, pair_s) with R the sparse
+    (pairs (s, z) x states) matrix of δ(s, a, t) for non-target t in z, pair_s the pair's
+    row in the states (the FIB operator's data, :func:`_fib_apply`)."""
+    import scipy.sparse as sp
+
+    n = problem.n_states
+    target = problem.target
+    obs = problem.obs
+    gl = sorted(good)
+    per = []
+    for a in range(len(problem.actions)):
+        keys: dict = {}
+        ri, ci, pv, own, cost = [], [], [], [], []
+        for s in gl:
+            dist = problem.succ[s].get(a)
+            if dist is None:
+                continue
+            cost.append(float(problem.cost[s][a]))
+            own.append(s)
+            k0 = len(own) - 1
+            for t, q in dist:
+                if t in target:
+                    continue
+                key = (k0, obs[t])
+                r = keys.get(key)
+                if r is None:
+                    r = keys[key] = len(keys)
+                ri.append(r)
+                ci.append(t)
+                pv.append(float(q))
+        if not own:
+            continue
+        pair_s = np.zeros(len(keys), dtype=np.int64)
+        for (k0, _), r in keys.items():
+            pair_s[r] = k0
+        R = sp.csr_matrix((pv, (ri, ci)), shape=(len(keys), n))
+        per.append((a, np.array(own, dtype=np.int64), np.array(cost), R, pair_s))
+    return per
+
+
+def _fib_apply(per: list, cur: np.ndarray) -> np.ndarray:
+    """One application of the FIB operator to ``cur`` (actions x states, +inf where not
+    enabled) on the rows of ``per``; the other entries are copied."""
+    X = np.where(np.isfinite(cur), cur, 1e300).T  # n x A
+    new = cur.copy()
+    for a, own, cost, R, pair_s in per:
+        mz = (R @ X).min(axis=1)
+        new[a, own] = cost + np.bincount(pair_s, weights=mz, minlength=len(own))
+    return new
+
+
+def _float_fib(problem, good: set[int], fv: np.ndarray, budget_s: float = 5.0,
+               tol: float = 1e-9) -> np.ndarray:
+    """The fast informed bound's α-vectors (floats, one row per action, over all states).
+
+    α_a(s) = c(s, a) + Σ_z min_{a'} Σ_{t: O(t) = z} δ(s, a, t)·α_{a'}(t) on the ``good``
+    (winning, non-target) states for their enabled actions, by value iteration from 0 (so
+    every iterate is a sub-solution of that operator); α = 0 on target states and α = fv
+    (the corners' H) on the other states; α_a(s) = +inf where a is not enabled in s.
+    """
+    n = problem.n_states
+    A = len(problem.actions)
+    target = problem.target
+    base = np.array([0.0 if s in target else (np.inf if s in good else float(fv[s]))
+                     for s in range(n)])
+    if not good:
+        return np.tile(base, (A, 1))
+    per = _fib_plan(problem, good)
+    cur = np.tile(base, (A, 1))
+    for a, own, _, _, _ in per:
+        cur[a, own] = 0.0  # iterate 0 on the enabled (good s, a)
+    t0 = time.monotonic()
+    for it in range(100000):
+        new = _fib_apply(per, cur)
+        fin = np.isfinite(new)
+        diff = float(np.max(np.abs(new[fin] - cur[fin]))) if fin.any() else 0.0
+        cur = new
+        top = float(np.max(cur[fin])) if fin.any() else 0.0
+        if diff <= tol * (1.0 + top):
+            break
+        if it % 16 == 0 and time.monotonic() - t0 > budget_s:
+            break
+    return cur
+
+
+def _fib(problem, win, m: "_Model", fv: np.ndarray, corners: dict, budget_s: float):
+    """Return (exact α {state: {action: Fraction}}, their floats actions x states) of the
+    fast informed bound (``_float_fib``, then ``lowercert.exact_fib``), or None."""
+    from .lowercert import exact_fib
+
+    t0 = time.monotonic()
+    good = _winning_states(win, problem.target)
+    fa = _float_fib(problem, good, fv, 0.5 * budget_s)
+    ex = exact_fib(problem, win, m, fa, corners,
+                   deadline=time.monotonic() + max(0.5 * budget_s, 2 * (time.monotonic() - t0)))
+    if ex is None:
+        return None
+    out = np.full(fa.shape, np.inf)
+    for s in range(problem.n_states):
+        row = ex.get(s)
+        if row is not None:
+            for a, v in row.items():
+                out[a, s] = float(v)
+        elif s in problem.target:
+            out[:, s] = 0.0
+        else:
+            out[list(problem.enabled(s)), s] = fv[s]
+    return ex, out
 
 
 def _dyadic_down(x: float, rel: float = 1e-9) -> Fraction:
@@ -2079,12 +2211,41 @@ def _verify_closed(problem, it, sub: SubSolution) -> bool:
     return True
 
 
+def verify_fib(problem, win, sub: SubSolution) -> bool:
+    """Whether ``sub.fib`` passes the FIB check of ``evidence.py`` (Fractions, every
+    enabled action at every non-target state of a winning support; listed states keyed
+    by exactly their enabled actions, none of them a target)."""
+    fib = sub.fib or {}
+    target = problem.target
+    if any(s in target or tuple(sorted(r)) != problem.enabled(s) for s, r in fib.items()):
+        return False
+
+    def alpha(t, a):
+        r = fib.get(t)
+        return r[a] if r is not None else Fraction(sub.corners.get(t, 0))
+
+    for s in _winning_states(win, target):
+        for a in problem.enabled(s):
+            groups: dict = {}
+            for t, p in problem.succ[s][a]:
+                if t not in target:
+                    groups.setdefault(problem.obs[t], []).append((t, p))
+            rhs = Fraction(problem.cost[s][a])
+            for z, ts in groups.items():
+                rhs += min(sum((p * alpha(t, b) for t, p in ts), Fraction(0))
+                           for b in problem.enabled(ts[0][0]))
+            if alpha(s, a) > rhs:
+                return False
+    return True
+
+
 def verify_subsolution(problem, win, sub: SubSolution) -> list[int]:
-    """Return the indices of points failing v ≤ min_{a∈Allow} [c + Σ P·L_saw] (exact, full L_saw)."""
+    """Return the indices of points failing v ≤ min_{a∈Allow} [c + Σ P·L_saw] (exact, full
+    L_saw; with ``sub.fib``: max(L_saw, L_FIB), and -1 first when the FIB check fails)."""
     from .beliefs import IntModel, canonical
 
     im = IntModel(problem)
-    bad = []
+    bad = [] if not sub.fib or verify_fib(problem, win, sub) else [-1]
     for i, (bel, v) in enumerate(sub.points):
         key = canonical(bel.items())
         u = frozenset(bel)
@@ -2182,7 +2343,10 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     corners, _h = exact_corners(problem, win, fv)
     stats["t_corners"] = round(time.monotonic() - start, 3)
     fv = np.array([float(corners.get(s, 0)) for s in range(problem.n_states)])
-    base_sub = SubSolution(corners=dict(corners), points=[])
+    fib = _fib(problem, win, m, fv, corners, 5.0 if deadline is None else max(
+        0.1, min(5.0, 0.1 * (deadline - time.monotonic())))) if FIB else None
+    stats["t_fib"] = round(time.monotonic() - start, 3)
+    base_sub = SubSolution(corners=dict(corners), points=[], fib=fib[0] if fib else None)
     best_lower = sum((pz * base_sub.value(dict(b)) for pz, b in problem.initial_beliefs),
                      Fraction(0))
     best_sub = base_sub
@@ -2253,7 +2417,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     bottom = _Bottom(m, win, upper, fv)
     upper.bottom = bottom
     stats["bottom"] = []
-    lower = _Lower(m, fv)
+    lower = _Lower(m, fv, fib[1] if fib else None)
+    lower.fib_exact = fib[0] if fib else None  # the lower check's FIB (lowercert.py)
     search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
     # class controller, then the belief-anchor controller (bottom.anchor_controller: follows
     # the belief through anchors, falls back to the class controller's nodes; only when the

@@ -36,6 +36,12 @@ terms of an action are summed from the point's own weights (Σ_s w(s)·[Q·D·C(
 L·Σ_{t ∉ T} P(s, a, t)·Qcorner(t)], the same integer as over the successors), so an
 action that passes on them needs no successor beliefs.
 
+Fast informed bound (``lower.fib_exact``, from :func:`exact_fib`): each successor's term is
+the larger of its witness term and max(0, Q·(L_FIB − Lc)) (homogeneous, integers: Q·α are
+integers; witness ``SubSolution.FIB``), so (*) is checked with max(L_j, L_FIB) ≤
+max(L_saw, L_FIB) (``evidence.SubSolution``'s FIB argument; the α check itself is
+:func:`exact_fib`'s and the checker's ``subsolution-fib``).
+
 Dropping a failing point can only lower the witness terms of points that used it, so
 those are checked again until a fixpoint (the surviving points pass with surviving
 witnesses only).
@@ -61,6 +67,7 @@ import numpy as np
 from .evidence import SubSolution
 
 SCALE_BITS = 30
+FIBW = SubSolution.FIB  # the witness "valued by L_FIB"
 COMPILE_AT = 40  # compile a (support, action) update from its 40th use (see ``step``)
 
 
@@ -199,6 +206,51 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         v = Fraction(v)
         qc[s] = v.numerator * (Q // v.denominator)
     cz = {z: np.array([qc[int(s)] / Q for s in st]) for z, st in m.cls.items()}
+    # the fast informed bound (evidence.SubSolution.fib): Q·α per listed state, or None
+    fib = getattr(lower, "fib_exact", None)
+    fq = None if not fib else {
+        s: {a: int(v * Q) for a, v in row.items()} for s, row in fib.items()}
+    fib_cache: dict = {}
+    fmat: dict = {}  # class -> (actions, Q·α / Q as floats: actions x class positions)
+
+    def fib_floats(z):
+        got = fmat.get(z)
+        if got is None:
+            st = m.cls[z].tolist()
+            acts = next((tuple(fq[t]) for t in st if t in fq), None)
+            mat = None if acts is None else np.array(
+                [[fq[t][a] / Q if t in fq else qc[t] / Q for t in st] for a in acts])
+            got = fmat[z] = (acts, mat)
+        return got
+
+    def fterm(ck) -> int:
+        """max(0, Q·(L_FIB − Lc)) at the successor with weights ck (homogeneous), or a
+        smaller non-negative integer (0 where floats show no gain; always sound: a lower
+        successor term only lowers the right-hand side). Floats choose the candidate
+        actions of the min (within 10^-6 of the float minimum); the value is exact over
+        them (the exact minimum is among them: float errors are ~10^-15 relative)."""
+        got = fib_cache.get(ck)
+        if got is None:
+            sts, ws = ck[0::2], ck[1::2]
+            acts, mat = fib_floats(obs[sts[0]])
+            got = 0
+            if acts is not None:
+                pz = pos_cache.get(sts)
+                if pz is None:
+                    pz = pos_cache[sts] = pos[list(sts)]
+                xf = _floats(ws)
+                vals = mat[:, pz] @ xf
+                basef = float(cz[obs[sts[0]]][pz] @ xf)
+                fmin = float(vals.min())
+                if np.isfinite(fmin) and fmin > basef * (1 + 1e-9) + 1e-300:
+                    cand = [a for a, v in zip(acts, vals.tolist())
+                            if v <= fmin * (1 + 1e-6) + 1e-300]
+                    base = sum(w * qc[t] for t, w in zip(sts, ws))
+                    f = min(sum(w * (fq[t][a] if t in fq else qc[t])
+                                for t, w in zip(sts, ws)) for a in cand)
+                    got = max(0, f - base)
+            fib_cache[ck] = got
+        return got
     pts = []
     hints = getattr(lower, "hint", None)
     for z in m.cls:
@@ -428,12 +480,19 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                     if w is None:
                         w = best(ck)
                     j, bn, bd = w
-                    if j >= 0:
-                        rhs += (Lsc * g * bn) // bd
+                    lt = (Lsc * g * bn) // bd if j >= 0 else 0
+                    # with the FIB: the larger of that term and L_FIB − Lc (witness FIB),
+                    # max(L_j, L_FIB) ≤ max(L_saw, L_FIB)
+                    ft = Lsc * g * fterm(ck) if fq is not None else 0
+                    if ft > lt:
+                        rhs += ft
+                        got[(a, z2)] = FIBW
+                    elif j >= 0:
+                        rhs += lt
                         got[(a, z2)] = j
-                        if rhs >= lhs:
-                            ok = True
-                            break
+                    if (j >= 0 or ft > 0) and rhs >= lhs:
+                        ok = True
+                        break
                 if ok:
                     mine.update(got)
                     break
@@ -441,7 +500,8 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                 return False
         wit[i] = mine
         for j in set(mine.values()):
-            users.setdefault(j, set()).add(i)
+            if j != FIBW:
+                users.setdefault(j, set()).add(i)
         return True
 
     # the last check on this ``lower`` (same corners): key -> (vq, {(a, z): witness key}).
@@ -451,7 +511,7 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
     # grows with v_j) and the left side did not. It is marked a user of its witnesses, so
     # it is checked again if one of them is dropped now.
     memo = getattr(lower, "_checked", None)
-    if memo is None or memo[0] != Q or memo[1] != qc:
+    if memo is None or memo[0] != Q or memo[1] != qc or memo[3] is not fib:
         memo = None
     dirty = []
     reused = 0
@@ -460,6 +520,9 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         if old is not None and P[i][4] <= old[0]:
             ws = {}
             for k, kj in old[1].items():
+                if kj is None:  # valued by L_FIB (unchanged with the same fib)
+                    ws[k] = FIBW
+                    continue
                 j, oj = seen.get(kj), memo[2].get(kj)
                 if j is None or oj is None or P[j][4] < oj[0]:
                     ws = None
@@ -468,7 +531,8 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             if ws is not None:
                 wit[i] = ws
                 for j in set(ws.values()):
-                    users.setdefault(j, set()).add(i)
+                    if j != FIBW:
+                        users.setdefault(j, set()).add(i)
                 reused += 1
                 continue
         dirty.append(i)
@@ -503,14 +567,117 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             got = prep[3][key] = (vq, ({s: Fraction(w, W) for s, w in wd.items()},
                                        Fraction(vq, Q)))
         points.append(got[1])
-        witness.append({k: new[j] for k, j in wit[i].items() if alive[j]})
-    sub = SubSolution(corners=dict(corners), points=points, witness=witness)
+        witness.append({k: (FIBW if j == FIBW else new[j]) for k, j in wit[i].items()
+                        if j == FIBW or alive[j]})
+    sub = SubSolution(corners=dict(corners), points=points, witness=witness,
+                      fib=dict(fib) if fib else None)
     sub.stats = {"candidates": n, "kept": len(points), "rounds": rounds, "reused": reused}
     try:
         lower._prep = prep
         lower._cvecs = cvs
-        lower._checked = (Q, qc, {P[i][2]: (P[i][4], {k: P[j][2] for k, j in wit[i].items()})
-                                  for i in keep})
+        lower._checked = (Q, qc, {P[i][2]: (P[i][4], {
+            k: (None if j == FIBW else P[j][2]) for k, j in wit[i].items()}) for i in keep}, fib)
     except AttributeError:  # a read-only stand-in for _Lower: no memo
         pass
     return sub
+
+
+def exact_fib(problem, win, m, fa: np.ndarray, corners: dict[int, Fraction],
+              max_rounds: int = 200, deadline: float | None = None):
+    """Round the float FIB α-vectors (``bounds._float_fib``: actions x states) down to the
+    2^-30 grid and repair them in integers until, at every non-target state s of a winning
+    support and every action a enabled in s,
+
+        α_a(s) ≤ c(s, a) + Σ_z min_{a' ∈ En(z)} Σ_{t ∈ z, t ∉ T} δ(s, a, t)·α_{a'}(t)
+
+    holds exactly (``evidence.SubSolution``'s FIB check, for A({s}) = all enabled actions),
+    with α_a(t) = corners[t] at the other non-target states (rows screened in floats,
+    the doubtful ones checked in integers, see the loop). Repair: α_a(s) ← the floor of
+    its right-hand side where it is above it, until nothing changes (the values only go
+    down and stay ≥ 0, so the loop ends; ``max_rounds`` caps it). Returns
+    {state: {action: Fraction}} or None (no convergence, or the deadline passed).
+    """
+    from .bounds import _fib_apply, _fib_plan, _winning_states
+
+    im = _intmodel(m)
+    D, Lsc = im.D, im.L
+    sc = 1 << SCALE_BITS
+    target = problem.target
+    good = sorted(_winning_states(win, target))
+    qc = {}
+    for s, v in corners.items():
+        v = Fraction(v) * sc
+        if v.denominator != 1:  # corners are on the 2^-30 grid or integers (exact_corners)
+            return None
+        qc[s] = int(v)
+    nA = len(problem.actions)
+    # the float copy of the current α (actions x states, +inf where not enabled): the
+    # screen below; targets 0, states outside ``good`` their corners
+    F = np.full((nA, problem.n_states), np.inf)
+    F[:, sorted(target)] = 0.0
+    gset = set(good)
+    for s in range(problem.n_states):
+        if s not in gset and s not in target:
+            F[list(problem.enabled(s)), s] = qc.get(s, 0) / sc
+    A: dict[int, dict[int, int]] = {}
+    for s in good:
+        row = {}
+        for a in problem.enabled(s):
+            x = float(fa[a, s])
+            y = x * (1 - 1e-8)  # (slack for the float screen: ~10^-8·c relative)
+            row[a] = math.floor(y * sc) if math.isfinite(y) and y > 0 else 0
+            F[a, s] = row[a] / sc
+        A[s] = row
+    per = _fib_plan(problem, gset)
+    obs = problem.obs
+    en: dict[int, tuple] = {}
+    for s in range(problem.n_states):
+        en.setdefault(obs[s], problem.enabled(s))
+    # per (s, a), built when first checked: cost term and the successor groups
+    # [(z's actions, [(t, p)])]
+    plans: dict = {}
+
+    def plan_of(s, a):
+        got = plans.get((s, a))
+        if got is None:
+            groups: dict[int, list] = {}
+            for t, p, z in im.trans[s][a]:
+                if t not in target:
+                    groups.setdefault(z, []).append((t, p))
+            got = plans[(s, a)] = (D * sc * im.cost[s][a],
+                                   [(en[z], ts) for z, ts in groups.items()])
+        return got
+
+    def val(t, a):
+        row = A.get(t)
+        return row[a] if row is not None else qc.get(t, 0)
+
+    for _ in range(max_rounds):
+        if deadline is not None and time.monotonic() > deadline:
+            return None
+        # floats choose which rows to check exactly: a row whose float backup is above
+        # its value by a relative 10^-11 (float errors of these sums of non-negative
+        # terms are ~10^-15) holds exactly; the others are checked (and repaired) in
+        # integers. A round that changes nothing has screened or checked every row on the
+        # final values (the checker, bounds.verify_fib and the tests re-check exactly).
+        new = _fib_apply(per, F)
+        sus = (F > 0) & ~(new >= F * (1 + 1e-11))
+        changed = False
+        for k, s in enumerate(good):
+            if deadline is not None and (k & 255) == 0 and time.monotonic() > deadline:
+                return None
+            row = A[s]
+            for a, cur in row.items():
+                if not sus[a, s]:
+                    continue
+                c, groups = plan_of(s, a)
+                rhs = c
+                for acts, ts in groups:
+                    rhs += Lsc * min(sum(p * val(t, b) for t, p in ts) for b in acts)
+                if Lsc * D * cur > rhs:
+                    row[a] = rhs // (Lsc * D)
+                    F[a, s] = row[a] / sc
+                    changed = True
+        if not changed:
+            return {s: {a: Fraction(v, sc) for a, v in row.items()} for s, row in A.items()}
+    return None
