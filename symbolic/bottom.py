@@ -43,7 +43,9 @@ import numpy as np
 _LIM = 1 << 62
 _DEBUG = False
 _DENSE = 40_000_000  # entries of a dense int64 lookup table (320 MB at most)
-FRACS = (1.0, 0.5, 0.2, 0.05)  # anchor improvement: the shares of changes tried in a round
+# anchor improvement: the shares of changes tried in a round (0.01: on the noisy Hallway2
+# one more round, 31.59 -> 31.40, after 0.2 and 0.05 both made the root worse)
+FRACS = (1.0, 0.5, 0.2, 0.05, 0.01)
 
 
 class Kit:
@@ -205,14 +207,20 @@ def _reach_back(n: int, src: np.ndarray, dst: np.ndarray, start: np.ndarray) -> 
     """Return the mask of vertices with a path (edges src→dst) into the ``start`` mask."""
     import scipy.sparse as sp
 
-    back = sp.csr_matrix((np.ones(len(src), dtype=np.int8), (dst, src)), shape=(n, n))
-    reach = start.copy()
-    frontier = np.nonzero(reach)[0]
-    while len(frontier):
-        nxt = np.unique(_expand(back, frontier)[1])
-        nxt = nxt[~reach[nxt]]
-        reach[nxt] = True
-        frontier = nxt
+    from scipy.sparse.csgraph import breadth_first_order
+
+    seeds = np.nonzero(start)[0]
+    reach = np.zeros(n, dtype=bool)
+    if not len(seeds):
+        return reach
+    # one breadth-first search (in C) on the reversed edges from an extra vertex n with an
+    # edge to every start vertex (a frontier loop with np.unique took a fifth of the anchor
+    # controller's time on the noisy Hallway2)
+    rows = np.concatenate([np.asarray(dst, dtype=np.int64), np.full(len(seeds), n, dtype=np.int64)])
+    cols = np.concatenate([np.asarray(src, dtype=np.int64), seeds])
+    back = sp.csr_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n + 1, n + 1))
+    got = breadth_first_order(back, n, directed=True, return_predecessors=False)
+    reach[got[got < n]] = True
     return reach
 
 
@@ -1137,13 +1145,20 @@ def _nearest(Y: np.ndarray, A: np.ndarray, An: np.ndarray, am: np.ndarray | None
     return out
 
 
+def _keep_going(now: float, soft: float | None, last_gain: float, keep_gain: float) -> bool:
+    """Whether the anchor improvement rounds go on at ``now``: before the ``soft`` deadline
+    always, after it while the last kept round gained at least ``keep_gain`` (relative, at
+    the roots). (The ``hard`` deadline of :func:`anchor_controller` stops them anyway.)"""
+    return soft is None or now <= soft or last_gain >= keep_gain
+
+
 def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict | None = None,
                       roots: list = (), max_pairs: int = 60_000, delta: float = 0.15,
                       mix: float = 1e-3, rounds: int = 10, occupancy: bool = True,
                       lam: float = 0.05, points: bool | None = None,
                       start: str = "auto", hard: float | None = None, action: str = "qmdp",
                       explore: str = "bfs", plays: int = 2000, seed: int = 0,
-                      same_ml: bool = False) -> AnchorCtl | None:
+                      same_ml: bool = False, keep_gain: float = 0.05) -> AnchorCtl | None:
     """Return a proper belief-anchor controller on the non-target observation classes.
 
     Anchors: the point belief of every non-target state (alone, this is a
@@ -1166,7 +1181,8 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     fixed node. Then policy-improvement rounds at the anchors (the backup at b_mix over
     all anchors and fixed nodes), kept while the value at the roots does not get worse
     (a round tries all changes, then the shares ``FRACS`` that gain most, starting from
-    the share the last round kept).
+    the share the last round kept). Rounds stop at ``deadline`` once the last one gained
+    less than ``keep_gain`` (relative) at the roots, and at ``hard`` in any case.
     Floats only: :func:`certify_fsc` re-checks whatever the search keeps.
     """
     t0 = time.monotonic()
@@ -1458,8 +1474,8 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         now = time.monotonic()
         if deadline is not None and now > deadline:
             break
-        if soft is not None and now + 0.5 * last_dur > soft and last_gain < 0.05:
-            break  # (about) past the soft deadline: go on only while rounds gain ≥ 5 %
+        if not _keep_going(now + 0.5 * last_dur, soft, last_gain, keep_gain):
+            break  # (about) past the soft deadline: go on only while rounds gain ≥ keep_gain
         t_round = now
         # the backup of every anchor over all anchors and fixed nodes, at the distribution
         # of the states the controller visits the node with from the roots (occupancy),
@@ -1528,7 +1544,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             now = time.monotonic()
             if deadline is not None and now > deadline:
                 break
-            if soft is not None and now > soft and stats["rounds"] and last_gain < 0.05:
+            if stats["rounds"] and not _keep_going(now, soft, last_gain, keep_gain):
                 break  # past the soft deadline with a round kept: no more trials
             ids = np.nonzero(changed)[0]
             if frac < 1.0:

@@ -87,7 +87,10 @@ SCALE_BITS = 30  # dyadic grid of rounded values and beliefs
 ANCHOR = True  # build the belief-anchor bottom controller (stage 1); False: A/B runs
 # its options: most-likely-state actions, anchors from simulated plays (noisy Hallway2 at
 # 20 s: QMDP actions on breadth-first anchors 282, these 37; QMDP actions loop there)
-ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40}
+# keep_gain: rounds go on past the soft deadline while each gains ≥ 1 % at the roots (noisy
+# Hallway2 at 120 s: 5 % stopped at 36.7 after 23 s, the rounds settle at ~31.5; the upper
+# search from 36.7 got to 35.3 in the remaining 95 s)
+ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40, "keep_gain": 0.01}
 _BIG = 1e300
 IMPROVE_SHARE = 0.5  # policy iteration after a search chunk: this share of its time
 

@@ -186,3 +186,24 @@ def test_wrap_sweep_decides_exactly(n, seed, D):
         if got is not None:
             assert all(gap(p, got, c2) >= 0 for p in range(n)) and (got >= X).all()
             assert got[p0] > X[p0]
+
+
+@settings(max_examples=200, deadline=None)
+@given(st.integers(1, 30), st.lists(st.tuples(st.integers(0, 29), st.integers(0, 29)),
+                                    max_size=80), st.sets(st.integers(0, 29), max_size=6))
+def test_reach_back_is_backward_reachability(n, edges, start):
+    from surecost.symbolic.bottom import _reach_back
+
+    edges = [(a % n, b % n) for a, b in edges]
+    src = np.array([a for a, _ in edges], dtype=np.int64)
+    dst = np.array([b for _, b in edges], dtype=np.int64)
+    st = np.zeros(n, dtype=bool)
+    st[[s % n for s in start]] = True
+    want = {s % n for s in start}  # fixpoint: a vertex with an edge into the set joins it
+    grow = True
+    while grow:
+        new = {a for a, b in edges if b in want} - want
+        grow = bool(new)
+        want |= new
+    got = _reach_back(n, src, dst, st)
+    assert set(np.nonzero(got)[0].tolist()) == want

@@ -228,3 +228,12 @@ def test_nearest_with_the_same_most_likely_state():
     assert BT._nearest(y, A, An, am).tolist() == [2]
     y = np.array([[0.0, 0.9, 0.1]])  # most likely state 1: row 1 even though row 0 is close
     assert BT._nearest(y, A, An, am).tolist() == [1]
+
+
+def test_rounds_past_the_soft_deadline_need_the_kept_gain():
+    # before the soft deadline always; after it only while the last round gained enough
+    assert BT._keep_going(5.0, 10.0, 0.0, 0.01)
+    assert BT._keep_going(5.0, None, 0.0, 0.01)
+    assert BT._keep_going(11.0, 10.0, 0.02, 0.01)
+    assert not BT._keep_going(11.0, 10.0, 0.009, 0.01)
+    assert not BT._keep_going(11.0, 10.0, 0.02, 0.05)  # the session-6 rule stopped here
