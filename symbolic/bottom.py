@@ -1038,12 +1038,15 @@ class _AnchorChain:
         x[good] = sol
         return x
 
-    def occupancy(self, bad: np.ndarray, start: np.ndarray, deadline=None):
-        """Expected visits of every pair from the start distribution (zeros on bad pairs)."""
+    def occupancy(self, bad: np.ndarray, start: np.ndarray, deadline=None, y0=None):
+        """Expected visits of every pair from the start distribution (zeros on bad pairs),
+        to relative accuracy ~1e-7 (they only weight the improvement's beliefs), from the
+        guess ``y0`` (the last round's visits) when given."""
         good, A = self.matrix(bad)
         y = np.zeros(self.N)
         if len(good):
-            sol = _lin_solve(A.T.tocsr(), start[good], None, deadline)
+            x0 = None if y0 is None or len(y0) != self.N else y0[good]
+            sol = _lin_solve(A.T.tocsr(), start[good], x0, deadline, rtol=1e-7)
             if sol is None:
                 return None
             y[good] = np.maximum(sol, 0.0)
@@ -1097,16 +1100,19 @@ def _bicgstab(A, b: np.ndarray, x0, deadline, rtol: float = 1e-12, maxiter: int 
     return None
 
 
-def _lin_solve(A, rhs: np.ndarray, x0, deadline, maxiter: int = 5000) -> np.ndarray | None:
-    """Solve A x = rhs for A = I − P, P a proper substochastic matrix: BiCGSTAB from x0,
-    else the iteration x ← rhs + P x (converges), else (small systems) a sparse LU.
-    Raises :class:`Timeout` past the deadline."""
+def _lin_solve(A, rhs: np.ndarray, x0, deadline, maxiter: int = 5000,
+               rtol: float = 1e-12) -> np.ndarray | None:
+    """Solve A x = rhs for A = I − P, P a proper substochastic matrix: BiCGSTAB from x0
+    (to ‖r‖ ≤ rtol·‖rhs‖), else the iteration x ← rhs + P x (converges), else (small
+    systems) a sparse LU. Raises :class:`Timeout` past the deadline."""
     import scipy.sparse as sp
     import scipy.sparse.linalg as spl
 
-    sol = _bicgstab(A, rhs, x0, deadline, maxiter=maxiter)
-    if sol is not None and np.isfinite(sol).all() and np.abs(A @ sol - rhs).max() <= 1e-8 * (
-            1 + float(np.abs(sol).max())):
+    sol = _bicgstab(A, rhs, x0, deadline, rtol=rtol, maxiter=maxiter)
+    tol = 1e-8 * (1 + float(np.abs(sol).max())) if sol is not None else 0.0
+    if rtol > 1e-12 and sol is not None:  # a loose solve: its own accuracy
+        tol = max(tol, 10.0 * rtol * (1.0 + math.sqrt(_dot(rhs, rhs))))
+    if sol is not None and np.isfinite(sol).all() and np.abs(A @ sol - rhs).max() <= tol:
         return sol
     if _DEBUG:
         print("anchor solve: bicgstab failed", flush=True)
@@ -1470,6 +1476,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     last_gain = 1.0
     f0 = 0  # the first share of FRACS tried in a round
     last_dur = 0.0  # seconds of the last accepted round
+    occ_last = None  # the last round's occupancy (the next one's start)
     for _ in range(rounds):
         now = time.monotonic()
         if deadline is not None and now > deadline:
@@ -1493,9 +1500,10 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
                     k0 = first[z] + int(np.argmin(al[z] @ r))
                     st0[ch.off[k0]:ch.off[k0 + 1]] += r
             try:
-                occ = ch.occupancy(bad, st0, deadline)
+                occ = ch.occupancy(bad, st0, deadline, occ_last)
             except Timeout:
                 break
+            occ_last = occ
             if occ is not None:
                 for z in zs:
                     o = occ[ch.off[first[z]]:ch.off[first[z] + len(rows[z])]].reshape(
