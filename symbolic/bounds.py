@@ -91,6 +91,7 @@ ANCHOR = True  # build the belief-anchor bottom controller (stage 1); False: A/B
 # Hallway2 at 120 s: 5 % stopped at 36.7 after 23 s, the rounds settle at ~31.5; the upper
 # search from 36.7 got to 35.3 in the remaining 95 s)
 ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40, "keep_gain": 0.01}
+ANCHOR_LONG = 100.0  # seconds of the anchor stage's hard share from which it gets 120 000 pairs
 _BIG = 1e300
 IMPROVE_SHARE = 0.5  # policy iteration after a search chunk: this share of its time
 
@@ -2133,9 +2134,14 @@ def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stat
         al, bad = up.alpha[i]
         if len(u) == len(m.cls[z]) and not bad.any() and z not in fixed:
             fixed[z] = (i, al)
-    # a fixed pair budget: larger anchor sets track beliefs better but fit fewer improvement
-    # rounds in the share (Hallway2 at 150 s: 120 000 pairs gave 236, 60 000 at 50 s 112)
+    # the pair budget: larger anchor sets track beliefs better but fit fewer improvement
+    # rounds in the share (Hallway2 at 150 s: 120 000 pairs gave 236, 60 000 at 50 s 112;
+    # noisy Hallway2, file start, rounds to the end: 60 000 pairs settle at 31.40 after
+    # 31 CPU s, 120 000 at 29.63 after 197 CPU s at d1e9058^), so the larger one from ANCHOR_LONG
+    # seconds of hard share on (a time limit of about 250 s) and without a time limit
     budget = 60_000
+    if hard is None or hard - time.monotonic() >= ANCHOR_LONG:
+        budget = 120_000
     try:
         ctl = anchor_controller(m, fv, adead, fixed, [(b.z, b.x) for _, b in roots],
                                 max_pairs=budget, hard=hard, **ANCHOR_OPTS)
