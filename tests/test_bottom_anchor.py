@@ -237,3 +237,20 @@ def test_rounds_past_the_soft_deadline_need_the_kept_gain():
     assert BT._keep_going(11.0, 10.0, 0.02, 0.01)
     assert not BT._keep_going(11.0, 10.0, 0.009, 0.01)
     assert not BT._keep_going(11.0, 10.0, 0.02, 0.05)  # the session-6 rule stopped here
+
+
+def test_anchor_pair_budget_grows_with_the_hard_share():
+    import time
+
+    from surecost.symbolic.bounds import ANCHOR_LONG, _anchor_bottom
+
+    problem = noisy_tiger()
+    win = _win(problem)
+    for hard, want in ((None, 120_000), (60.0, 60_000), (ANCHOR_LONG + 60.0, 120_000)):
+        m, fv, up, bot, search, fixed = _setup(problem, win)
+        stats = {"bottom": []}
+        now = time.monotonic()
+        _anchor_bottom(m, bot, fv, search.roots, stats, None if hard is None else now + 30.0,
+                       None if hard is None else now + hard)
+        got = [b for b in stats["bottom"] if b["kind"] == "anchor"]
+        assert got and got[0]["budget"] == want
