@@ -91,7 +91,10 @@ ANCHOR = True  # build the belief-anchor bottom controller (stage 1); False: A/B
 # Hallway2 at 120 s: 5 % stopped at 36.7 after 23 s, the rounds settle at ~31.5; the upper
 # search from 36.7 got to 35.3 in the remaining 95 s)
 ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40, "keep_gain": 0.01}
-ANCHOR_LONG = 100.0  # seconds of the anchor stage's hard share from which it gets 120 000 pairs
+# seconds of the anchor stage's hard share from which it gets 120 000 pairs instead of 60 000;
+# off: at 300 s on the loaded machine (hard share 119 s) the 120 000 rounds were cut at 31.95
+# (60 000: 31.60, converged), [17.53, 31.62] against [18.18, 31.36]; untried at 600 s
+ANCHOR_LONG = math.inf
 _BIG = 1e300
 IMPROVE_SHARE = 0.5  # policy iteration after a search chunk: this share of its time
 
@@ -2138,9 +2141,10 @@ def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stat
     # rounds in the share (Hallway2 at 150 s: 120 000 pairs gave 236, 60 000 at 50 s 112;
     # noisy Hallway2, file start, rounds to the end: 60 000 pairs settle at 31.40 after
     # 31 CPU s, 120 000 at 29.63 after 197 CPU s at d1e9058^), so the larger one from ANCHOR_LONG
-    # seconds of hard share on (a time limit of about 250 s) and without a time limit
+    # seconds of hard share on (none by default)
     budget = 60_000
-    if hard is None or hard - time.monotonic() >= ANCHOR_LONG:
+    if (hard is None and math.isfinite(ANCHOR_LONG)) or (
+            hard is not None and hard - time.monotonic() >= ANCHOR_LONG):
         budget = 120_000
     try:
         ctl = anchor_controller(m, fv, adead, fixed, [(b.z, b.x) for _, b in roots],

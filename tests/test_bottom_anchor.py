@@ -239,14 +239,18 @@ def test_rounds_past_the_soft_deadline_need_the_kept_gain():
     assert not BT._keep_going(11.0, 10.0, 0.02, 0.05)  # the session-6 rule stopped here
 
 
-def test_anchor_pair_budget_grows_with_the_hard_share():
+def test_anchor_pair_budget_grows_with_the_hard_share(monkeypatch):
     import time
 
-    from surecost.symbolic.bounds import ANCHOR_LONG, _anchor_bottom
+    from surecost.symbolic import bounds as BD
+    from surecost.symbolic.bounds import _anchor_bottom
 
     problem = noisy_tiger()
     win = _win(problem)
-    for hard, want in ((None, 120_000), (60.0, 60_000), (ANCHOR_LONG + 60.0, 120_000)):
+    for long_, hard, want in ((math.inf, None, 60_000), (math.inf, 1e6, 60_000),
+                              (100.0, None, 120_000), (100.0, 60.0, 60_000),
+                              (100.0, 160.0, 120_000)):
+        monkeypatch.setattr(BD, "ANCHOR_LONG", long_)
         m, fv, up, bot, search, fixed = _setup(problem, win)
         stats = {"bottom": []}
         now = time.monotonic()
