@@ -90,7 +90,14 @@ SCALE_BITS = 30  # dyadic grid of rounded values and beliefs
 ANCHOR = True  # build the belief-anchor bottom controller (stage 1); False: A/B runs
 # its options: most-likely-state actions, anchors from simulated plays (noisy Hallway2 at
 # 20 s: QMDP actions on breadth-first anchors 282, these 37; QMDP actions loop there)
-ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40}
+# keep_gain: rounds go on past the soft deadline while each gains ≥ 1 % at the roots (noisy
+# Hallway2 at 120 s: 5 % stopped at 36.7 after 23 s, the rounds settle at ~31.5; the upper
+# search from 36.7 got to 35.3 in the remaining 95 s)
+ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40, "keep_gain": 0.01}
+# seconds of the anchor stage's hard share from which it gets 120 000 pairs instead of 60 000;
+# off: at 300 s on the loaded machine (hard share 119 s) the 120 000 rounds were cut at 31.95
+# (60 000: 31.60, converged), [17.53, 31.62] against [18.18, 31.36]; untried at 600 s
+ANCHOR_LONG = math.inf
 _BIG = 1e300
 IMPROVE_SHARE = 0.5  # policy iteration after a search chunk: this share of its time
 
@@ -2291,9 +2298,15 @@ def _anchor_bottom(m: _Model, bottom: _Bottom, fv: np.ndarray, roots: list, stat
         al, bad = up.alpha[i]
         if len(u) == len(m.cls[z]) and not bad.any() and z not in fixed:
             fixed[z] = (i, al)
-    # a fixed pair budget: larger anchor sets track beliefs better but fit fewer improvement
-    # rounds in the share (Hallway2 at 150 s: 120 000 pairs gave 236, 60 000 at 50 s 112)
+    # the pair budget: larger anchor sets track beliefs better but fit fewer improvement
+    # rounds in the share (Hallway2 at 150 s: 120 000 pairs gave 236, 60 000 at 50 s 112;
+    # noisy Hallway2, file start, rounds to the end: 60 000 pairs settle at 31.40 after
+    # 31 CPU s, 120 000 at 29.63 after 197 CPU s at d1e9058^), so the larger one from ANCHOR_LONG
+    # seconds of hard share on (none by default)
     budget = 60_000
+    if (hard is None and math.isfinite(ANCHOR_LONG)) or (
+            hard is not None and hard - time.monotonic() >= ANCHOR_LONG):
+        budget = 120_000
     try:
         ctl = anchor_controller(m, fv, adead, fixed, [(b.z, b.x) for _, b in roots],
                                 max_pairs=budget, hard=hard, **ANCHOR_OPTS)

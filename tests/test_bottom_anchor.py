@@ -228,3 +228,33 @@ def test_nearest_with_the_same_most_likely_state():
     assert BT._nearest(y, A, An, am).tolist() == [2]
     y = np.array([[0.0, 0.9, 0.1]])  # most likely state 1: row 1 even though row 0 is close
     assert BT._nearest(y, A, An, am).tolist() == [1]
+
+
+def test_rounds_past_the_soft_deadline_need_the_kept_gain():
+    # before the soft deadline always; after it only while the last round gained enough
+    assert BT._keep_going(5.0, 10.0, 0.0, 0.01)
+    assert BT._keep_going(5.0, None, 0.0, 0.01)
+    assert BT._keep_going(11.0, 10.0, 0.02, 0.01)
+    assert not BT._keep_going(11.0, 10.0, 0.009, 0.01)
+    assert not BT._keep_going(11.0, 10.0, 0.02, 0.05)  # the session-6 rule stopped here
+
+
+def test_anchor_pair_budget_grows_with_the_hard_share(monkeypatch):
+    import time
+
+    from surecost.symbolic import bounds as BD
+    from surecost.symbolic.bounds import _anchor_bottom
+
+    problem = noisy_tiger()
+    win = _win(problem)
+    for long_, hard, want in ((math.inf, None, 60_000), (math.inf, 1e6, 60_000),
+                              (100.0, None, 120_000), (100.0, 60.0, 60_000),
+                              (100.0, 160.0, 120_000)):
+        monkeypatch.setattr(BD, "ANCHOR_LONG", long_)
+        m, fv, up, bot, search, fixed = _setup(problem, win)
+        stats = {"bottom": []}
+        now = time.monotonic()
+        _anchor_bottom(m, bot, fv, search.roots, stats, None if hard is None else now + 30.0,
+                       None if hard is None else now + hard)
+        got = [b for b in stats["bottom"] if b["kind"] == "anchor"]
+        assert got and got[0]["budget"] == want
