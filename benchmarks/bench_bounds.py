@@ -135,40 +135,49 @@ Gap = (upper − lower)/lower. Wall time excludes parsing; CPU includes it. Jobs
 processes of the search (`--jobs`; CPU then sums all of them)."""
 
 
-NOTES = """Notes (2026-12-13/14; each row one run). The long rows were re-run in session 6 at
-90d87d0, one at a time on an otherwise idle machine (load average 1.3–2.0), with `--jobs 2`
-(one worker process searching lower points, both cores busy) except RockSample[7,8]; the
-short rows and RockSample[4,4] at 28d075e with jobs 1.
+NOTES = """Notes (2026-12-14; each row one run). The long rows were re-run in session 7 at
+52c480e (fast informed bound under the lower bound, faster anchor rounds), one at a time on
+an otherwise idle machine (load average 1.0–1.9), with `--jobs 2` (one worker process
+searching lower points, both cores busy) except RockSample[7,8] (jobs 1); the short rows
+and RockSample[4,4] at 28d075e with jobs 1.
 - Fig. 3, the cheese maze and F(3) have a finite reachable belief MDP: the paper's exact
   closure gives the values, which pass the sub-solution check, so lower = upper exactly
   (F(3): 3·2^30 − 2). F(3)'s time is almost all in `iteration.solve_closed`'s float value
   iteration that seeds its policy iteration (values near 3·10^9 converge slowly), not in
   the bounds code.
 - Grid 4×3 (unit): certified gap 0.28 % in 5.3 s CPU (ε = 2 %; the search stops once the
-  gap is below ε/2, so it goes on past 2 %). The paper's Algorithm 1 stalls at [3.26, 9.22] after 40 s; Storm:
-  lower 3.80, no upper bound.
+  gap is below ε/2, so it goes on past 2 %). The paper's Algorithm 1 stalls at [3.26, 9.22]
+  after 40 s; Storm: lower 3.80, no upper bound.
+- Lower bounds: the sawtooth over the points sits on max(corners, L_FIB), the fast informed
+  bound (one exact α-vector per action, checked by the obligation `subsolution-fib`;
+  soundness in `symbolic/evidence.py`). At the roots alone FIB lifts Hallway2 13.67 → 15.90
+  and Hallway 11.31 → 12.87; it helps RockSample little (11.0 → 11.53 on [5,5]: from one
+  known state the observation after a move is uninformative, so FIB ≈ the MDP there).
 - Noisy Hallway / Hallway2 (the file's start, goal absorbing, cost 1 per step including the
   initial step). Upper bounds: the belief-anchor controller (`bottom.anchor_controller`,
   anchors from simulated plays from the roots, most-likely-state actions, nearest-anchor
-  transitions, up to 40 improvement rounds), then the search's nodes, certified on their
-  product chain. Hallway meets 10 %: 9.97 % at 535 s ([14.33, 15.76]; session 5: 9.8 % at
-  598 s). Hallway2 is at 62 % ([19.24, 31.24]; session 5, jobs 1: 67 %, [18.63, 31.15]): its
-  upper bound is the weak side (a simulated one-step-lookahead policy averages 27.5 ± 1.1,
-  so optCost ≤ about 27.5; the anchor rounds settle near 31.6).
-- RockSample: [4,4] meets 10 % in seconds; [5,5] meets it again at 569 s (9.9997 %,
-  [17.394, 19.134]; session 5: 9.99 % at 575 s), still by a hair. On [5,5] the upper bound
-  (19.13) stops moving after about 30 s while the lower bound keeps rising. [5,7]: 20.6 %
-  ([17.98, 21.68]; session 5: 21.8 %). A 54-minute run of [5,7] at low priority on a busy
-  machine reached only [17.78, 21.46] in floats (105 000 points): the lower bound grows
-  about 0.2 per doubling of search there, so more time or constant factors will not reach
-  10 %. [7,8]: 31.3 % with jobs 1 ([23.79, 31.23], the row; session 5: 32.6 %), run
-  side by side with a 50 s `bench_check` job; with jobs 2 it was 39.7 % ([23.89, 33.37]): the
-  second process raises the lower bound a little and costs the upper one 2 (as in session 5,
-  38 %), so this row is the jobs-1 one.
+  transitions, improvement rounds that go on while a round gains ≥ 1 %), then the search's
+  nodes, certified on their product chain. Hallway meets 10 % at 125 s (9.32 %, [14.34,
+  15.68]; session 6: 9.97 % at 535 s). Hallway2 is at 57 % ([19.80, 31.07]; session 6: 62 %,
+  [19.24, 31.24]): its upper bound is the weak side (a simulated one-step-lookahead policy
+  averages 27.5 ± 1.1, so optCost ≤ about 27.5; the anchor rounds settle at 31.40 with
+  60 000 anchor pairs, 29.63 with 120 000, which is off by default: each round takes twice
+  as long and a loaded 300 s run ended worse); the upper check of the grown controller
+  (10–36 s per check at 3 000–7 500 nodes) is now its bottleneck.
+- RockSample: [4,4] meets 10 % in seconds; [5,5] meets it at 580 s (9.91 %, [17.408,
+  19.134]; session 6: 9.9997 % at 569 s). On [5,5] the upper bound (19.13) stops moving
+  after about 30 s while the lower bound keeps rising. [5,7]: 19.9 % ([18.08, 21.67];
+  session 6: 20.6 %). A 54-minute run of [5,7] (session 6, before FIB) reached only
+  [17.78, 21.46] in floats: the lower bound grows about 0.2 per doubling of search there,
+  so more time or constant factors will not reach 10 %. [7,8]: 27.3 % with jobs 1 ([23.90,
+  30.43]; session 6: 31.3 %); jobs 2 cost its upper bound 2 in sessions 5 and 6 (the main
+  process spends its time exchanging and checking the worker's points), so the row is the
+  jobs-1 one.
   Session 5's CLI run of [5,5] with `--cert` gave [17.3962, 19.1336]; its 131 MB certificate
   checked VERIFIED in 100 s with 8.1 GB of memory, before the checker kept its caches per
   point and support (4× less memory on the 12 and 25 MB certificates measured since).
-- The long rows' certificates are written and checked in the `check-rows` section (at 50 s).
+- The long rows' certificates are written and checked in the `check-rows` section (at 50 s;
+  measured in session 6, before FIB).
 - CPU s includes parsing; wall s does not."""
 
 
