@@ -47,7 +47,7 @@ def load_model(path: str | Path, constants: dict[str, str] | str | None = None,
         from .cassandra import load_cassandra
 
         return load_cassandra(p, constants=constants, **options)
-    if name.endswith(DRN_SUFFIXES) or (not name.endswith(PRISM_SUFFIXES) and _sniff_drn(p)):
+    if is_drn(p):
         from .drn import load_drn
 
         return load_drn(p, constants)
@@ -56,7 +56,15 @@ def load_model(path: str | Path, constants: dict[str, str] | str | None = None,
     return build_file(p, constants, **options)
 
 
-def _sniff_drn(p: Path) -> bool:
+def is_drn(path: str | Path) -> bool:
+    """A Storm DRN file: suffix ``.drn``, or (any name but a PRISM or Cassandra suffix) a
+    first line ``@type:``."""
+    p = Path(path)
+    name = p.name.lower()
+    if name.endswith(DRN_SUFFIXES):
+        return True
+    if name.endswith(PRISM_SUFFIXES + CASSANDRA_SUFFIXES):
+        return False
     from .drn import looks_like_drn
 
     try:

@@ -15,10 +15,10 @@ import json
 import sys
 from pathlib import Path
 
+from surecost.fileio import write_atomically
 from surecost.grammar.cassandra import compile_pomdp, parse_cassandra, read_text
 from surecost.grammar.errors import ModelError
 from surecost.grammar.writer import write_prism
-from surecost.fileio import write_atomically
 
 
 def _header(args, cf, model) -> str:
@@ -58,6 +58,18 @@ def _header(args, cf, model) -> str:
     return "\n".join(lines)
 
 
+def _write_output(path, text: str) -> Path:
+    """Write the PRISM text atomically; a missing folder or a write error is the user's."""
+    out = Path(path)
+    if not out.parent.exists() and str(out.parent):
+        raise ModelError("the output folder does not exist", str(out))
+    try:
+        write_atomically(out, text)
+    except OSError as e:
+        raise ModelError(f"cannot write the output: {e.strerror or e}", str(out)) from e
+    return out
+
+
 def _run_drn(args) -> int:
     """A DRN file is already explicit: write it as it is (labels, rewards, observations)."""
     from surecost.grammar.drn import load_drn
@@ -77,13 +89,7 @@ def _run_drn(args) -> int:
          "  rewards: " + (", ".join(f'"{r.name}"' for r in model.rewards) or "none")]
         + [f"warning: {w}" for w in model.warnings])
     text = write_prism(model, header=header)
-    out = Path(args.output)
-    if not out.parent.exists() and str(out.parent):
-        raise ModelError("the output folder does not exist", str(out))
-    try:
-        write_atomically(out, text)
-    except OSError as e:
-        raise ModelError(f"cannot write the output: {e.strerror or e}", str(out)) from e
+    out = _write_output(args.output, text)
     summary = {"file": str(args.file), "output": str(out), "format": "drn",
                "states": model.n_states, "choices": model.n_choices,
                "observations": model.n_observations, "labels": sorted(model.labels),
@@ -99,10 +105,9 @@ def _run_drn(args) -> int:
 
 
 def run(args) -> int:
-    from surecost.grammar.loader import DRN_SUFFIXES, _sniff_drn
+    from surecost.grammar.loader import is_drn
 
-    name = str(args.file).lower()
-    if name.endswith(DRN_SUFFIXES) or (Path(args.file).is_file() and _sniff_drn(Path(args.file))):
+    if is_drn(args.file):
         return _run_drn(args)
     if args.target is None:
         raise ModelError("required for a Cassandra file: which states are the goal "
@@ -113,13 +118,7 @@ def run(args) -> int:
     model = compile_pomdp(cf, target=args.target, cost=args.cost, start=args.start,
                           initial=initial, observations=observations)
     text = write_prism(model, header=_header(args, cf, model))
-    out = Path(args.output)
-    if not out.parent.exists() and str(out.parent):
-        raise ModelError("the output folder does not exist", str(out))
-    try:
-        write_atomically(out, text)
-    except OSError as e:
-        raise ModelError(f"cannot write the output: {e.strerror or e}", str(out)) from e
+    out = _write_output(args.output, text)
     summary = {
         "file": str(args.file),
         "output": str(out),

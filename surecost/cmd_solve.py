@@ -84,20 +84,23 @@ def _approx(x) -> str:
     return "inf" if x == math.inf else f"{float(x):.6g}"
 
 
+def _is_pmax(res) -> bool:
+    return getattr(res.problem.prop, "kind", "rmin") == "pmax1"
+
+
 def _pmax_answer(res):
     """The answer to a ``Pmax`` property (kind ``pmax1``): for ``Pmax>=1`` True/False, for
     ``Pmax=?`` "1" or "<1" (surecost decides only whether the maximum is 1, DESIGN §3);
     None when undecided (a limit stopped the almost-sure analysis). Not a ``Pmax``: None."""
-    prop = res.problem.prop
-    if getattr(prop, "kind", "rmin") != "pmax1" or not (res.almost_sure or res.certified):
+    if not _is_pmax(res) or not (res.almost_sure or res.certified):
         return None
-    if not prop.query:
+    if not res.problem.prop.query:
         return bool(res.almost_sure)
     return "1" if res.almost_sure else "<1"
 
 
 def _line(text: str, res) -> str:
-    if getattr(res.problem.prop, "kind", "rmin") == "pmax1":  # a probability, not a cost
+    if _is_pmax(res):  # a probability, not a cost
         ans = _pmax_answer(res)
         why = ("the initial belief support is winning: a strategy reaches the target "
                "almost surely" if res.almost_sure else "the initial belief support is not "
@@ -214,7 +217,7 @@ def run(args) -> int:
     if args.json:
         objs = [r.to_json() for r in results]
         for r, o in zip(results, objs):
-            if getattr(r.problem.prop, "kind", "rmin") == "pmax1":
+            if _is_pmax(r):
                 o["answer"] = _pmax_answer(r)  # the probability's answer (lower/upper: costs 0)
         print(json.dumps(objs[0] if len(props) == 1 else {"results": objs}, indent=1))
     return code
