@@ -8,7 +8,7 @@ A DRN file is a header and a list of states::
     @parameters
                                       (the next line: must be empty)
     @reward_models
-    steps cost                        (names of the reward columns; unnamed ones are rew0, rew1, …)
+    steps cost                        (reward column names; unnamed: rew0, rew1, …)
     @nr_states
     15
     @nr_choices

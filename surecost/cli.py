@@ -36,7 +36,8 @@ def _rational(text: str) -> Fraction:
 
 def _common(p: argparse.ArgumentParser, model: bool = True) -> None:
     if model:
-        p.add_argument("model", metavar="MODEL", help="PRISM model (.prism/.nm), Cassandra .POMDP or Storm DRN file")
+        p.add_argument("model", metavar="MODEL",
+                       help="PRISM model (.prism/.nm), Cassandra .POMDP or Storm DRN file")
     p.add_argument("-c", "--const", dest="const", action="append", default=[],
                    metavar="N=4,...", help="set or override constants (repeatable)")
     p.add_argument("--json", action="store_true", help="print one JSON object on stdout")

@@ -21,8 +21,9 @@ Three stages, the first two in floats (numpy), the last one exact:
    max(L_saw, L_FIB): the sawtooth L_saw over belief points with the corners, and the fast
    informed bound L_FIB(b) = min_a b·α_a (``FIB``; α by value iteration from 0 over the
    winning states, ``_float_fib``, rounded down and repaired exactly by
-   ``lowercert.exact_fib`` before the search; exactly :meth:`evidence.SubSolution.value`); the upper bound is min_n b·α_n over the nodes of a
-   finite-state controller. A point backup at b adds the point (b, min_a Q_L(b, a)) and a
+   ``lowercert.exact_fib`` before the search; exactly :meth:`evidence.SubSolution.value`);
+   the upper bound is min_n b·α_n over the nodes of a finite-state controller. A point
+   backup at b adds the point (b, min_a Q_L(b, a)) and a
    node (a*, next[z] = the best existing node for b^{a*,z}) with
    α(s) = c(s, a*) + Σ_t δ(s, a*, t)·α_{next[O(t)]}(t). Trials from b0: action by the lower
    bound (optimistic), observation by the largest weighted gap P(z)·(U − L), down to the
