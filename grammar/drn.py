@@ -50,11 +50,11 @@ import re
 from fractions import Fraction
 from pathlib import Path
 
+from .cassandra import TOLERANCE, read_text  # rows summing to 1 within it: as for Cassandra
 from .errors import ModelError
 from .explicit import ExplicitPOMDP, RewardStructure, Variable
 from .parser import caret_context
 
-TOLERANCE = Fraction(1, 100000)  # as for Cassandra rows (grammar/cassandra.py)
 _ZERO, _ONE = Fraction(0), Fraction(1)
 _LABEL = re.compile(r'"([^"]+)"|(\S+)')
 _KINDS = {"pomdp": "pomdp", "mdp": "mdp"}
@@ -403,8 +403,6 @@ def _build(L, head, kind, obs, labels, srew, choices, where) -> ExplicitPOMDP:
 
 def load_drn(path: str | Path, constants=None) -> ExplicitPOMDP:
     """Read the DRN file at ``path`` (``.gz`` allowed)."""
-    from .cassandra import read_text
-
     if constants:
         raise ModelError(f"a DRN file has no constants to set ({', '.join(constants)})", "-c")
     return parse_drn(read_text(path), str(path))
