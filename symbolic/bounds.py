@@ -2190,6 +2190,84 @@ def _from_closed(problem, win, it, corners):
     return sub, fsc
 
 
+def _from_dag(problem, it, corners) -> SubSolution | None:
+    """Return Algorithm 1's finite-horizon values as a verified sub-solution, or None.
+
+    Each expanded non-target node b of the DAG becomes the point (b, V_r(b)) with r its
+    largest remaining horizon (its smallest depth d, r = k − d). V_r = min_a [c + Σ_z P(z)·
+    V_{r−1}(b^{a,z})] and V is non-decreasing in r (V_0 = 0, B monotone, costs ≥ 0), so every
+    child's own point (horizon ≥ r − 1), or Lc ≥ 0 = V_0 for a leaf, values it at least as
+    high: the point passes the check with its children as witnesses. The check is made
+    exactly anyway (:func:`_check_points`; failing points dropped to a fixpoint), so the
+    claim never rests on the monotonicity argument. The certificate then needs no DAG
+    (and the state-level Win, which cannot carry one, gets T_k too). None when the
+    values do not beat the corners at the roots.
+    """
+    from .beliefs import as_fractions
+
+    dag = it.dag
+    if it.terminal != "zero" or dag.k == 0:
+        return None
+    D, L, k = dag.D, dag.L, dag.k
+    tot = {}
+    val: dict[int, Fraction] = {}
+    for d in range(k):  # layers 0..k−1 are expanded; the first depth has the largest r
+        r = k - d
+        vr = dag.vals[r]
+        for i in dag.layers[d]:
+            if i not in val:
+                w = tot[i] = sum(dag.nodes[i][1::2])
+                val[i] = Fraction(vr[i][0], D ** r * L * w)
+    keep = _check_points(problem, dag, val, tot, corners)
+    if not keep:
+        return None
+    ids = {i: n for n, i in enumerate(sorted(keep))}
+    points, wit = [], []
+    for i in sorted(keep):
+        points.append((as_fractions(dag.nodes[i]), keep[i]))
+        wi = {}
+        for a, _c, live, _t in dag.edges[i]:
+            for _g, j in live:
+                if j in ids:
+                    wi[(a, problem.obs[dag.nodes[j][0]])] = ids[j]
+        wit.append(wi)
+    return SubSolution(corners=dict(corners), points=points, witness=wit)
+
+
+def _check_points(problem, dag, val: dict, tot: dict, corners) -> dict:
+    """Return the points {node: value} of ``val`` that pass v ≤ min_a [c(b,a) + Σ_z P(z)·
+    max(Lc(b'), v')] exactly (v' the successor's own point, absent: Lc), dropping failing
+    points and points not above Lc until none fails."""
+    D, L = dag.D, dag.L
+
+    def lc(i):
+        key = dag.nodes[i]
+        return Fraction(sum(x * corners.get(s, 0) for s, x in zip(key[0::2], key[1::2])),
+                        sum(key[1::2]))
+
+    base = {}
+    for i in list(val):
+        base[i] = lc(i)
+    keep = {i: v for i, v in val.items() if v > base[i]}
+    changed = True
+    while changed:
+        changed = False
+        for i in list(keep):
+            v, w = keep[i], tot[i]
+            for _a, c, live, _t in dag.edges[i]:
+                rhs = Fraction(c, L * w)
+                for g, j in live:
+                    vj = keep.get(j)
+                    if vj is None:
+                        vj = base[j] if j in base else lc(j)
+                    rhs += Fraction(g * sum(dag.nodes[j][1::2]), D * w) * vj
+                if rhs < v:
+                    del keep[i]
+                    changed = True
+                    break
+    return keep
+
+
 def _verify_closed(problem, it, sub: SubSolution) -> bool:
     """Check the closure's sub-solution exactly, each successor valued by its own point.
 
@@ -2395,6 +2473,15 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         if it.upper < best_upper:
             best_upper = it.upper  # σ*_k's exact value: its evidence is the DAG + chain
             stats["sigma_k"] = (it, chain)
+        tk = it.history[-1].T if it.history else Fraction(0)  # (it.lower: maybe closed)
+        if tk > best_lower:
+            sub = _from_dag(problem, it, corners)  # T_k's DAG as points (no DAG in the cert)
+            if sub is not None:
+                sub.fib = base_sub.fib
+                lo = sum((pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs),
+                         Fraction(0))
+                if lo > best_lower:
+                    best_lower, best_sub = lo, sub
         if it.closed is not None:
             got = _from_closed(problem, win, it, corners)
             if got is not None:
@@ -2412,6 +2499,13 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                         return BoundsResult(best_lower, best_upper, best_fsc, best_sub,
                                             history, True, "finite belief MDP: lower = upper",
                                             "exact", 0, stats)
+        if stats.get("sigma_k") or best_sub is not base_sub:  # Algorithm 1 may meet ε
+            report(0, best_lower, best_upper, True)
+            crit = _crit(epsilon, mode, best_lower, best_upper)
+            if crit is not None:
+                return BoundsResult(best_lower, best_upper, best_fsc, best_sub, history,
+                                    True, crit, "exact" if best_lower == best_upper
+                                    else "criterion met", 0, stats)
     except KeyboardInterrupt:
         reason = "interrupted"
     except (RuntimeError, _Stop):

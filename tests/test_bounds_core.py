@@ -378,3 +378,51 @@ def test_successor_caches_evicted_under_a_tiny_budget_keep_the_bounds_sound(monk
     assert seen and seen[-1] >= 3
     assert r.lower <= F(23, 5) <= r.upper < F(23, 5) * F(11, 10)
     assert check_fsc(p, r.fsc) == r.upper
+
+
+# -- Algorithm 1's finite-horizon values as points (bounds._from_dag) --------------------
+
+@settings(max_examples=30, deadline=None, derandomize=True,
+          suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(small_pomdps(), hst.integers(1, 6))
+def test_dag_values_are_a_sub_solution_at_least_t_k(problem, k):
+    from surecost.symbolic.chain import solve_chain
+    from surecost.symbolic.iteration import algorithm1
+
+    win = _win(problem)
+    assume(win.almost_sure)
+    good = B._winning_states(win, problem.target)
+    corners, _ = B.exact_corners(problem, win, B._float_corners(problem, good))
+    it = algorithm1(problem, win, solve_chain(problem, win), F(0), max_k=k)
+    sub = B._from_dag(problem, it, corners)
+    tk = it.history[-1].T if it.history else F(0)  # it.lower is the closure's when closed
+    if sub is None:  # only when T_k does not beat the corners at the roots
+        lc = sum((pz * sum((p * corners.get(s, 0) for s, p in b), F(0))
+                  for pz, b in problem.initial_beliefs), F(0))
+        assert tk <= lc
+        return
+    assert check_subsolution(problem, win, sub) >= tk
+    check_witnesses(problem, win, sub)
+
+
+def test_bounds_meets_algorithm1_exact_values(tmp_path):
+    """Where Algorithm 1 is exact (α_k = 0), ``bounds`` claims the exact value too, with a
+    sub-solution (no DAG) that the checker accepts."""
+    import json
+
+    from surecost.checker.check import check_files
+    from surecost.symbolic.certificate import build_certificate
+
+    ext = Path(__file__).resolve().parents[2] / "shared" / "benchmarks" / "external"
+    for path, prop, gold in [
+        (ext / "stormpy" / "3x3grid.prism", 'Rmin=? [F "goal"]', F(23, 8)),
+        (ext / "prism" / "prism-examples" / "pomdps" / "gridworld" / "4x4grid.prism",
+         'Rmin=? [F "target"]', F(62, 15)),
+    ]:
+        model = load_model(path, None)
+        res = api.solve(model, prop, method="bounds", time_limit=30)
+        assert res.lower == gold == res.upper and res.certified, (path, res.lower, res.upper)
+        cert = build_certificate(res.problem, str(path), None, res)
+        assert "lower_dag" not in cert and cert["subsolution"]["points"]
+        (tmp_path / "c.json").write_text(json.dumps(cert))
+        assert check_files(path, tmp_path / "c.json").verdict == "VERIFIED", path
