@@ -123,6 +123,7 @@ def cli_args(path, consts, prop, opts) -> list[str] | None:
     if any(k not in _FLAGS for k in opts):
         return None  # e.g. exact_closure=False (Algorithm 1 only) is an API option
     out = [str(path), "--prop", prop, "-q"] + (["-c", consts] if consts else [])
+    opts = {"method": "paper", **opts}  # api.solve's default (the CLI's is bounds)
     for k, v in opts.items():
         out += [_FLAGS[k], str(v)]
     return out
@@ -253,7 +254,7 @@ def table(rows, runs, cli_runs=3) -> str:
            "*front*: load_model + make_problem, which both must do. *core* ratio = "
            "(solve − front) / (check − front) (—: a time within the noise of front). "
            "*CLI*: the user's commands end to end as subprocesses, "
-           "`surecost solve MODEL --prop P [-c …] [--max-k K] --cert C -q` and "
+           "`surecost solve MODEL --prop P [-c …] --method M [--max-k K] --cert C -q` and "
            "`surecost check MODEL C`, wall (CPU of the child in parentheses), interpreter "
            "start-up and imports included; the LALR tables of the grammar come from lark's "
            "on-disk cache (`grammar/parser.py`). *n/a*: the case uses an API option with no "

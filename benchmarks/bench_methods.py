@@ -3,7 +3,9 @@
     /tmp/venv/bin/python benchmarks/bench_methods.py               # about 5 min
     /tmp/venv/bin/python benchmarks/bench_methods.py --limit 10 --write
 
-Issue 7 makes ``bounds`` the default "once it dominates ``paper`` everywhere". This runs
+Issue 7 makes ``bounds`` the default "once it dominates ``paper`` everywhere" (it is the
+CLI default since session 8: paper tighter on no row, mixed on one where paper is not
+certified). This runs
 both on each model of ``models/`` (every reward structure without negative costs) and on
 the external PRISM-language and DRN models that have a goal (``../shared``, never
 copied), with the same wall-clock limit and ε = 0.1 (mult), and prints per row: both

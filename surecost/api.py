@@ -265,6 +265,10 @@ def solve(model_or_problem, prop=None, epsilon=0.1, mode: str = "mult",
     if jobs > 1 and method != "bounds":
         raise ModelError(f"--jobs {jobs} needs --method bounds (the paper's iteration runs "
                          "in one process)", "--jobs")
+    if method == "bounds" and (max_k is not None or max_beliefs is not None):
+        flag = "--max-k" if max_k is not None else "--max-beliefs"
+        raise ModelError("this limit is Algorithm 1's (--method paper); --method bounds stops "
+                         "by --epsilon and --time-limit", flag)
     if terminal not in ("zero", "mdp") or (terminal != "zero" and method != "paper"):
         raise ModelError(f"terminal {terminal!r}: 'zero', or 'mdp' with method 'paper'",
                          "terminal")

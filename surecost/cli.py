@@ -75,8 +75,11 @@ def build_parser() -> argparse.ArgumentParser:
                    help="precision, an exact rational: 0.1 (default), 1/1000, 1e-3")
     p.add_argument("--mode", choices=["mult", "add"], default="mult",
                    help="stop when gap <= E*lower (mult, default) or gap <= E (add)")
-    p.add_argument("--method", choices=["paper", "bounds"], default="paper",
-                   help="paper: Algorithm 1; bounds: tighter certified bounds")
+    p.add_argument("--method", choices=["paper", "bounds"], default=None,
+                   help="bounds (default): certified point-based bounds (a sub-solution "
+                        "below, a finite-state controller above, Algorithm 1's exact "
+                        "values where it is fast); paper: the paper's Algorithm 1 alone "
+                        "(the default with --max-k or --max-beliefs, its limits)")
     p.add_argument("--time-limit", type=float, metavar="S",
                    help="stop each property's solve after S seconds, model building not "
                         "counted (exit 3)")
@@ -84,8 +87,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--method bounds: search with N processes, the N-1 extra ones "
                         "looking for lower-bound points only and sharing them (default 1: "
                         "one process); N up to the number of cores makes sense")
-    p.add_argument("--max-beliefs", type=int, metavar="N", help="stop past N beliefs (exit 3)")
-    p.add_argument("--max-k", type=int, metavar="K", help="stop after horizon K (exit 3)")
+    p.add_argument("--max-beliefs", type=int, metavar="N",
+                   help="--method paper: stop past N beliefs (exit 3)")
+    p.add_argument("--max-k", type=int, metavar="K",
+                   help="--method paper: stop after horizon K (exit 3)")
     p.add_argument("--cert", metavar="FILE", help="write a proof certificate (JSON)")
     p.add_argument("--strategy", metavar="FILE", help="write the strategy (JSON)")
 

@@ -1,9 +1,15 @@
-"""``surecost solve``: certified [lower, upper] on the optimal cost (paper's Algorithm 1).
+"""``surecost solve``: certified [lower, upper] on the optimal cost.
 
-Output. One line per property, e.g. ``Rmin=? [F "goal"] = 23/5 ≈ 4.6 (certified: …, k=3)``
-or ``… ∈ [lower, upper] ≈ [..] (certified: criterion, k=…)``; ``-v`` adds the table of
-k, T_k, α_k, the paper's bound T_k + α_k·U_allow and the exact value of σ*_k. Progress
-goes to stderr (one line per k; ``--quiet`` silences it). ``--json`` prints one JSON
+Method. ``--method bounds`` (the default, ``symbolic/bounds.py``) or ``--method paper``
+(the paper's Algorithm 1 alone; the default when ``--max-k`` or ``--max-beliefs``, its
+limits, is given: with ``bounds`` they are an error, not silently ignored).
+
+Output. One line per property, e.g. ``Rmin=? [F "goal"] = 23/5 ≈ 4.6 (certified: …)``
+or ``… ∈ [lower, upper] ≈ [..] (certified: criterion, 78 trials)`` (paper: ``k=…``, the
+horizon); ``-v`` adds, for paper, the table of k, T_k, α_k, the paper's bound T_k +
+α_k·U_allow and the exact value of σ*_k, for bounds the table of the certified steps and
+the size of the evidence. Progress goes to stderr (one line per k or per second;
+``--quiet`` silences it). ``--json`` prints one JSON
 object (DESIGN §8: ``lower``, ``upper`` exact as ``"p/q"``/``"n"``/``"inf"``, the floats
 ``lower_float``/``upper_float`` (the string ``"inf"`` when infinite: strict JSON),
 ``almost_sure``, ``certified``, ``epsilon``, ``mode``, ``iterations``, ``seconds``,
@@ -114,7 +120,10 @@ def _line(text: str, res) -> str:
         tag = f"certified: {res.criterion}" if res.criterion else "certified"
     else:
         tag = f"NOT certified: {res.reason}"
-    tag += f", k={res.k}"
+    if res.method == "paper":
+        tag += f", k={res.k}"
+    elif res.k:
+        tag += f", {res.k} trial{'s' if res.k != 1 else ''}"
     if res.lower == res.upper:
         return f"{text} = {_short(res.lower)} ≈ {_approx(res.lower)} ({tag})"
     return (f"{text} ∈ [{_short(res.lower)}, {_short(res.upper)}] ≈ "
@@ -133,6 +142,26 @@ def _table(res) -> str:
         lines.append(f"U_allow = {_approx(res.chain.u_allow)} over {len(res.chain.pairs)} "
                      f"chain states; sigma_allow analysis {res.seconds_win:.4f}s, "
                      f"chain {res.seconds_chain:.4f}s")
+    return "\n".join(lines)
+
+
+def _bounds_table(res) -> str:
+    """``-v`` with --method bounds: the certified steps (the search's float steps are on
+    the progress line only), then the sizes of the evidence behind the bounds."""
+    rows = [("trials", "lower", "upper", "gap %", "points", "nodes", "s")]
+    for st in res.history:
+        if not st.certified:
+            continue
+        rel = f"{100 * st.gap / st.lower:.3g}" if st.lower > 0 else "inf"
+        rows.append((str(st.k), f"{st.lower:.10g}", f"{st.upper:.10g}", rel, str(st.points),
+                     str(st.nodes), f"{st.seconds:.3f}"))
+    widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
+    lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
+    sub, fsc = getattr(res, "subsolution", None), getattr(res, "fsc", None)
+    lines.append(f"evidence: {len(sub.points) if sub else 0} sub-solution points"
+                 f"{' + FIB' if sub is not None and sub.fib else ''}, "
+                 f"{len(fsc.actions) if fsc else 0} controller nodes; "
+                 f"almost-sure analysis {res.seconds_win:.4f}s")
     return "\n".join(lines)
 
 
@@ -164,12 +193,21 @@ def _strategy_path(base: str, i: int, n: int) -> Path:
     return p if n == 1 else p.with_name(f"{p.stem}.{i}{p.suffix}")
 
 
+def _method(args) -> str:
+    """``--method``, by default ``bounds``; ``paper`` when Algorithm 1's own limits
+    (``--max-k``, ``--max-beliefs``) are given (api.solve refuses them with bounds)."""
+    if args.method is None:
+        return "paper" if args.max_k is not None or args.max_beliefs is not None else "bounds"
+    return args.method
+
+
 def run(args) -> int:
     from surecost import api
     from surecost.grammar.loader import load_model
 
     if args.epsilon is not None and args.epsilon < 0:
         raise ModelError(f"--epsilon must be non-negative, got {args.epsilon}", "--epsilon")
+    method = _method(args)
     props = _props(args)
     model = load_model(args.model, args.const)
     # Every property is fixed on the model before the first solve, so an unknown label or
@@ -183,7 +221,7 @@ def run(args) -> int:
         prog = _Progress(not quiet)
         try:
             res = api.solve(what, prop, epsilon=args.epsilon, mode=args.mode,
-                            method=args.method, time_limit=args.time_limit,
+                            method=method, time_limit=args.time_limit,
                             max_beliefs=args.max_beliefs, max_k=args.max_k, progress=prog,
                             jobs=getattr(args, "jobs", 1))
         finally:
@@ -206,8 +244,8 @@ def run(args) -> int:
                               else str(_strategy_path(args.cert, i, len(props))), args)
         if not args.json:
             print(_line(shown, res))
-            if args.verbose and res.method == "paper":
-                print(_table(res))
+            if args.verbose and res.almost_sure:
+                print(_table(res) if res.method == "paper" else _bounds_table(res))
             for w in res.problem.warnings:
                 if not quiet:
                     print(f"surecost: warning: {w}", file=sys.stderr)

@@ -2497,7 +2497,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                     report(0, best_lower, best_upper, True, len(sub.points), len(fsc.actions))
                     if best_lower == best_upper:
                         return BoundsResult(best_lower, best_upper, best_fsc, best_sub,
-                                            history, True, "finite belief MDP: lower = upper",
+                                            history, True,
+                                            "finite belief MDP solved exactly: lower = upper",
                                             "exact", 0, stats)
         if stats.get("sigma_k") or best_sub is not base_sub:  # Algorithm 1 may meet ε
             report(0, best_lower, best_upper, True)

@@ -81,6 +81,6 @@ def test_no_certificate_and_method_checks():
     with pytest.raises(RuntimeError, match="terminal='mdp'"):
         build_certificate(res.problem, path, None, res)
     with pytest.raises(Exception, match="terminal"):
-        api.solve(grid(), max_k=2, method="bounds", terminal="mdp")
+        api.solve(grid(), method="bounds", terminal="mdp")
     with pytest.raises(Exception, match="terminal"):
         api.solve(grid(), max_k=2, terminal="one")

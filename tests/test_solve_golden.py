@@ -101,7 +101,7 @@ def test_cli_json(capsys):
 def test_cli_human_verbose_and_strategy(capsys, tmp_path):
     strat = tmp_path / "s.json"
     code, out, err = _cli(capsys, "solve", MAZE, "--prop", "Rmin=? [F s=10]", "-v",
-                          "--strategy", str(strat))
+                          "--method", "paper", "--strategy", str(strat))
     assert code == 0
     assert out.splitlines()[0].startswith("Rmin=? [F s=10] = 43/10"), out
     assert "T_k" in out and "alpha_k" in out
@@ -181,3 +181,21 @@ def test_epsilon_is_read_as_an_exact_rational(capsys):
     with pytest.raises(SystemExit) as e:
         main(["solve", cheese, "--epsilon", "abc"])
     assert e.value.code == 2 and "not a rational number" in capsys.readouterr().err
+
+
+def test_cli_default_method_is_bounds_and_paper_limits_select_paper(capsys):
+    """Without --method, solve runs --method bounds; Algorithm 1's own limits (--max-k,
+    --max-beliefs) select the paper's method, and go with --method bounds only as an error."""
+    code, out, err = _cli(capsys, "solve", MAZE, "--prop", "Rmin=? [F s=10]", "--json", "-q")
+    assert code == 0 and json.loads(out)["method"] == "bounds"
+    assert json.loads(out)["lower"] == json.loads(out)["upper"] == "43/10"
+    code, out, err = _cli(capsys, "solve", MAZE, "--prop", "Rmin=? [F s=10]", "-v", "-q")
+    assert code == 0 and "trials" in out.splitlines()[1] and "evidence:" in out, out
+    for flag in ("--max-k", "--max-beliefs"):
+        code, out, err = _cli(capsys, "solve", MAZE, "--prop", "Rmin=? [F s=10]", flag, "50",
+                              "--json", "-q")
+        assert code == 0 and json.loads(out)["method"] == "paper", flag
+        code, out, err = _cli(capsys, "solve", MAZE, "--prop", "Rmin=? [F s=10]", flag, "50",
+                              "--method", "bounds", "-q")
+        assert code == 2 and f"{flag}: this limit is Algorithm 1's" in err, err
+        assert "Traceback" not in err
