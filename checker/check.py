@@ -950,13 +950,37 @@ def _canon(b: dict) -> tuple:
     return tuple(sorted((s, k // g) for s, k in ints.items()))
 
 
+def _item(line: str) -> dict:
+    """``Report.as_json``'s form of an echoed line ``c name: status[: why]``."""
+    name, status, *why = line[2:].split(": ", 2)
+    return {"name": name, "status": status, "why": why[0] if why else None}
+
+
 def main(model: str, cert: str, constants: str | None, as_json: bool) -> int:
-    """Print the report (lines or JSON) and return the exit code of its verdict."""
+    """Print the report (lines or JSON) and return the exit code of its verdict.
+
+    Ctrl-C (or SIGTERM, which ``surecost.cli`` turns into it) ends the check with the
+    verdict UNKNOWN (exit 2) after the obligations decided so far: an interrupted check
+    has proven nothing, and CI must not read its silence as a pass."""
+    done: list[str] = []
+
+    def echo(line: str) -> None:
+        done.append(line)
+        if not as_json:
+            print(line, flush=True)
+
+    try:
+        rep = check_files(model, cert, constants, echo=echo)
+    except KeyboardInterrupt:
+        why = "interrupted before every obligation was checked"
+        if as_json:
+            print(json.dumps({"verdict": UNKNOWN, "exit": EXIT[UNKNOWN], "error": why,
+                              "obligations": [_item(x) for x in done]}, indent=2))
+        else:
+            print(f"c error: {why}\ns {UNKNOWN}", flush=True)
+        return EXIT[UNKNOWN]
     if as_json:
-        rep = check_files(model, cert, constants)
         print(json.dumps(rep.as_json(), indent=2))
         return rep.exit_code
-    rep = check_files(model, cert, constants, echo=lambda line: print(line, flush=True))
-    lines = rep.lines()
-    print("\n".join(lines[len(rep.obligations) if rep.echo else 0:]))
+    print("\n".join(rep.lines()[len(rep.obligations):]))
     return rep.exit_code

@@ -263,3 +263,38 @@ def test_writer_takes_the_solver_ranks_only_when_they_pass_the_local_test(name):
         res.win = w
         cert = json.loads(json.dumps(build_certificate(p, path, {}, res)))
         assert recheck(cert, name, p).verdict == VERIFIED
+
+
+@pytest.mark.parametrize("as_json", [False, True])
+def test_interrupted_check_says_unknown_with_exit_2(tmp_path, capsys, monkeypatch, as_json):
+    """Ctrl-C (or SIGTERM) during `surecost check`: the obligations decided so far, then
+    the verdict UNKNOWN, exit 2 — never a silent exit that CI could misread."""
+    import surecost.checker.check as C
+    from surecost import cli
+
+    cert = tmp_path / "c.json"
+    model = MODELS / "fig3.prism"
+    assert cli.main(["solve", str(model), "-q", "--cert", str(cert)]) == 0
+    real = C.check
+
+    def interrupted(cert_obj, data, build, given=None, echo=None):
+        def stop_after_two(line, seen=[]):  # noqa: B006  (one check per call)
+            echo(line)
+            seen.append(line)
+            if len(seen) == 2:
+                raise KeyboardInterrupt
+        return real(cert_obj, data, build, given, echo=stop_after_two)
+
+    monkeypatch.setattr(C, "check", interrupted)
+    capsys.readouterr()
+    code = cli.main(["check", str(model), str(cert)] + (["--json"] if as_json else []))
+    out = capsys.readouterr().out
+    assert code == EXIT[UNKNOWN] == 2
+    if as_json:
+        rep = json.loads(out)
+        assert rep["verdict"] == UNKNOWN and rep["exit"] == 2 and "interrupted" in rep["error"]
+        assert [o["status"] for o in rep["obligations"]] == ["ok", "ok"]
+    else:
+        lines = out.splitlines()
+        assert lines[0].startswith("c model_hash: ok") and len(lines) == 4, out
+        assert lines[-2].startswith("c error: interrupted") and lines[-1] == "s UNKNOWN"
