@@ -17,6 +17,8 @@ Both the solver (``symbolic/``) and the independent checker (``checker/``) build
 
 from __future__ import annotations
 
+import gc
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from fractions import Fraction
 from typing import Mapping
@@ -55,7 +57,9 @@ class RewardStructure:
     action: tuple[Mapping[int, Fraction], ...]
 
     def cost(self, s: int, a: int) -> Fraction:
-        return self.state[s] + self.action[s].get(a, Fraction(0))
+        c = self.state[s]
+        r = self.action[s].get(a)
+        return c if r is None else r if not c.numerator else c + r
 
 
 @dataclass(frozen=True, eq=False)
@@ -172,6 +176,21 @@ class Problem:
         return self.model.state_name(s)
 
 
+@contextmanager
+def gc_paused():
+    """Pause the cyclic garbage collector while building: readers and builders make
+    millions of small tuples and Fractions and no reference cycles, and each collection
+    re-scanned all of them (RockSample[7,8]: about a quarter of the build). Memory is
+    still freed by reference counting."""
+    was = gc.isenabled()
+    gc.disable()
+    try:
+        yield
+    finally:
+        if was:
+            gc.enable()
+
+
 def make_problem(model: ExplicitPOMDP, prop, *, allow_negative: bool = False) -> Problem:
     """Fix ``prop`` on ``model``: target/avoid sets, costs, target refinement (DESIGN §1).
 
@@ -179,6 +198,11 @@ def make_problem(model: ExplicitPOMDP, prop, *, allow_negative: bool = False) ->
     the optimal cost is undecidable with integer costs) unless ``allow_negative`` (used by
     ``evaluate``, which never optimises).
     """
+    with gc_paused():
+        return _make_problem(model, prop, allow_negative)
+
+
+def _make_problem(model: ExplicitPOMDP, prop, allow_negative: bool) -> Problem:
     from .properties import states_satisfying
 
     try:
@@ -213,7 +237,7 @@ def make_problem(model: ExplicitPOMDP, prop, *, allow_negative: bool = False) ->
         cs = {}
         for a in acts:
             c = rew.cost(s, a) if rew is not None else Fraction(0)
-            if c < 0 and not allow_negative:
+            if c.numerator < 0 and not allow_negative:  # (numerator: Fraction compares are slow)
                 raise ModelError(
                     f"negative cost {c} for action [{model.actions[a]}] in state "
                     f"({model.state_name(s)}): with negative costs approximating the optimal "
@@ -221,7 +245,7 @@ def make_problem(model: ExplicitPOMDP, prop, *, allow_negative: bool = False) ->
                     "fixed strategy",
                     model.source,
                 )
-            if c == 0 and rew is not None:
+            if not c.numerator and rew is not None:
                 zero_cost.append((s, a))
             cs[a] = c
         cost.append(cs)

@@ -6,7 +6,7 @@ from fractions import Fraction
 from pathlib import Path
 
 from .errors import ModelError
-from .explicit import ExplicitPOMDP
+from .explicit import ExplicitPOMDP, gc_paused
 
 PRISM_SUFFIXES = (".prism", ".nm", ".pm", ".pomdp.prism")
 CASSANDRA_SUFFIXES = (".pomdp", ".pomdp.gz")
@@ -39,7 +39,12 @@ def load_model(path: str | Path, constants: dict[str, str] | str | None = None,
     that are not PRISM or Cassandra suffixes, e.g. PAYNT's ``sketch.templ``)."""
     if isinstance(constants, str) or constants is None:
         constants = parse_constants(constants)
-    p = Path(path)
+    with gc_paused():
+        return _load(Path(path), constants, options)
+
+
+def _load(p: Path, constants: dict, options: dict) -> ExplicitPOMDP:
+    path = p
     if not p.exists():
         raise ModelError("no such file", str(path))
     name = p.name.lower()

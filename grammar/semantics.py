@@ -55,7 +55,7 @@ from fractions import Fraction
 
 from . import ast
 from .errors import ModelError
-from .explicit import ExplicitPOMDP, RewardStructure, Variable
+from .explicit import ExplicitPOMDP, RewardStructure, Variable, gc_paused
 from .expressions import Compiler, EvalError, show_value
 from .parser import parse_model, parse_model_file, source_context
 
@@ -77,8 +77,10 @@ def build_text(text: str, constants: dict[str, str] | None = None, source: str =
 
 def build_model(model: ast.Model, constants: dict[str, str] | None = None,
                 normalize: bool = False) -> ExplicitPOMDP:
-    """Build the explicit POMDP of a parsed model (see the module docstring)."""
-    return _Builder(model, dict(constants or {}), normalize).build()
+    """Build the explicit POMDP of a parsed model (see the module docstring; the garbage
+    collector is paused meanwhile, ``explicit.gc_paused``)."""
+    with gc_paused():
+        return _Builder(model, dict(constants or {}), normalize).build()
 
 
 # ------------------------------------------------------------------ helpers
@@ -420,7 +422,7 @@ class _Builder:
                 elif tp is not Fraction:
                     raise self.err(f"the probability {show_value(p)} is not a number{self._in(v)}",
                                    u.prob, label="type")
-                if p < 0:
+                if p.numerator < 0:
                     raise self.err(f"negative probability {p}{self._in(v)}", u.prob,
                                    label="probability")
                 if not p:
@@ -603,7 +605,7 @@ class _Builder:
         actions = tuple(sorted({a for row in choices for a in row}))
         aid = {a: i for i, a in enumerate(actions)}
         transitions = tuple(
-            {aid[a]: tuple(sorted((t, p) for t, p in d.items())) for a, d in row.items()}
+            {aid[a]: tuple(sorted(d.items())) for a, d in row.items()}  # keys unique: by t
             for row in choices)
 
         obs, obs_names = observe(states)
@@ -824,20 +826,23 @@ class _Builder:
             tr_items = [x for x in items if x[0].action is not None]
             state_r = []
             act_r = []
+            # sums stay ints while the values are (Fraction arithmetic is the slow part
+            # of building large models); Fraction(total) at the end
             for s, v in enumerate(states):
-                total = Fraction(0)
+                total = 0
                 for it, g, f in st_items:
                     if self._reward_guard(g, v, it):
                         total += self._reward_value(f, v, it)
-                state_r.append(total)
+                state_r.append(Fraction(total))
                 row: dict[int, Fraction] = {}
+                here = choices[s]
                 for it, g, f in tr_items:
-                    if it.action not in choices[s]:
+                    if it.action not in here:
                         continue
                     if self._reward_guard(g, v, it):
                         a = aid[it.action]
-                        row[a] = row.get(a, Fraction(0)) + self._reward_value(f, v, it)
-                act_r.append(row)
+                        row[a] = row.get(a, 0) + self._reward_value(f, v, it)
+                act_r.append({a: Fraction(x) for a, x in row.items()})
             out.append(RewardStructure(rw.name, tuple(state_r), tuple(act_r)))
         return tuple(out)
 
@@ -848,8 +853,11 @@ class _Builder:
                            label="type")
         return r
 
-    def _reward_value(self, f, v, it) -> Fraction:
+    def _reward_value(self, f, v, it) -> int | Fraction:
         r = self._eval(f, v, it.value, f"the reward at line {it.line}")
-        if type(r) is bool:
+        t = type(r)
+        if t is int or t is Fraction:
+            return r
+        if t is bool:
             raise self.err(f"the reward {show_value(r)} is not a number", it.value, label="type")
         return Fraction(r)
