@@ -20,6 +20,7 @@ from __future__ import annotations
 import functools
 import math
 import operator
+import re
 from fractions import Fraction
 from typing import Callable, Mapping
 
@@ -290,6 +291,38 @@ class Compiler:
             return eval(f"lambda v, s=-1: {text}", env)  # noqa: S307 - text built from the AST only
         except (SyntaxError, RecursionError, MemoryError):
             raise self.error("expression too deeply nested to evaluate", e) from None
+
+    def memo_function(self, e: ast.Expr, limit: int = 1 << 16) -> Callable:
+        """:meth:`function`, remembering results by the values of the variables ``e``
+        reads (``v[i]`` is the only way generated code reads the state), for expressions
+        evaluated in every state of a large model: a command's probability often depends
+        on two or three variables and costs tens of Fraction operations per state. At most
+        ``limit`` results are kept (then it just computes); errors are not remembered."""
+        f = self.function(e)
+        text = self.code(e)
+        idx = tuple(sorted({int(i) for i in re.findall(r"\bv\[(\d+)\]", text)}))
+        if not idx or re.search(r"\bs\b", text):  # constant, or reads the state index
+            return f
+        memo: dict = {}
+
+        if len(idx) == 1:
+            (i,) = idx
+
+            def key(v):
+                return v[i]
+        else:
+            def key(v):
+                return tuple(v[i] for i in idx)
+
+        def g(v, s=-1):
+            k = key(v)
+            r = memo.get(k, memo)
+            if r is memo:
+                r = f(v, s)
+                if len(memo) < limit:
+                    memo[k] = r
+            return r
+        return g
 
     def value(self, e: ast.Expr):
         """Evaluate a closed expression (no variables) exactly."""

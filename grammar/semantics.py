@@ -376,7 +376,7 @@ class _Builder:
             for c in mod.commands:
                 branches = []
                 for u in c.updates:
-                    pf = cc.function(u.prob) if u.prob is not None else None
+                    pf = cc.memo_function(u.prob) if u.prob is not None else None
                     assigns = []
                     seen = set()
                     for a in u.assigns:

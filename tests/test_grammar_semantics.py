@@ -394,3 +394,35 @@ module m b : bool init false; x : [0..2];
         e = fails(f"pomdp observables x endobservables module m x : [0..1]; "
                   f"[a] {guard} -> true; endmodule")
         assert e.line == 1 and ("bool" in e.message or "type" in (e.label or "")), (guard, e)
+
+
+MEMO_MODEL = """
+mdp
+formula d = max(x - y, y - x);
+module m
+  x : [0..6] init 0;
+  y : [0..3] init 1;
+  o : [0..1] init 0;
+  [a] x < 6 -> 1/(d + 2) : (x'=x+1) + 1 - 1/(d + 2) : (y'=min(3, y+1));
+  [b] true -> (x + y)/(x + y + 1) : (x'=0) + 1/(x + y + 1) : (o'=1 - o);
+  [c] x = 6 -> K/(y + 1) : (y'=0) + 1 - K/(y + 1) : true;
+endmodule
+const double K = 1/2;
+"""
+
+
+def test_memoised_probabilities_build_the_same_model(monkeypatch):
+    """Compiler.memo_function (probabilities remembered by the values of the variables
+    they read) builds exactly what Compiler.function builds, and fails the same way."""
+    memo = build_text(MEMO_MODEL)
+    monkeypatch.setattr(Compiler, "memo_function", Compiler.function)
+    plain = build_text(MEMO_MODEL)
+    assert memo.n_states == plain.n_states > 20
+    assert memo.transitions == plain.transitions and memo.valuations == plain.valuations
+    bad = MEMO_MODEL.replace("K/(y + 1)", "K/(y - 1)")
+    with pytest.raises(ModelError) as e_plain:
+        build_text(bad)
+    monkeypatch.undo()
+    with pytest.raises(ModelError) as e_memo:
+        build_text(bad)
+    assert str(e_memo.value) == str(e_plain.value) and "division by zero" in str(e_memo.value)
