@@ -63,6 +63,7 @@ def fmt(wall: list[float], cpu: list[float]) -> str:
 
 def bench_cassandra(repeat: int):
     from surecost.grammar.cassandra import compile_pomdp, parse_cassandra, read_text
+    from surecost.grammar.explicit import gc_paused
     from surecost.grammar.writer import write_prism
 
     rows = []
@@ -70,8 +71,9 @@ def bench_cassandra(repeat: int):
         path = EXTERNAL / rel
         parse_w, parse_c, comp_w, comp_c, tot_w, tot_c, wr_w, wr_c = ([] for _ in range(8))
         for _ in range(repeat):
-            cf, w1, c1 = timed(lambda: parse_cassandra(read_text(path), str(path)))
-            m, w2, c2 = timed(lambda: compile_pomdp(cf, target=target))
+            with gc_paused():  # as load_model runs them
+                cf, w1, c1 = timed(lambda: parse_cassandra(read_text(path), str(path)))
+                m, w2, c2 = timed(lambda: compile_pomdp(cf, target=target))
             parse_w.append(w1), parse_c.append(c1), comp_w.append(w2), comp_c.append(c2)
             tot_w.append(w1 + w2), tot_c.append(c1 + c2)
             del cf

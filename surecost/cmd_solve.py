@@ -6,11 +6,12 @@ limits, is given: with ``bounds`` they are an error, not silently ignored).
 
 Output. One line per property, e.g. ``Rmin=? [F "goal"] = 23/5 ≈ 4.6 (certified: …)``
 or ``… ∈ [lower, upper] ≈ [..] (certified: criterion, 78 trials)`` (paper: ``k=…``, the
-horizon); ``-v`` adds, for paper, the table of k, T_k, α_k, the paper's bound T_k +
-α_k·U_allow and the exact value of σ*_k, for bounds the table of the certified steps and
-the size of the evidence. Progress goes to stderr (one line per k or per second;
-``--quiet`` silences it). ``--json`` prints one JSON
-object (DESIGN §8: ``lower``, ``upper`` exact as ``"p/q"``/``"n"``/``"inf"``, the floats
+horizon), or ``(gap not within ε: time limit; the bounds are still sound)`` when a
+limit stopped it first (exit 3; JSON ``"certified": false``). ``-v`` adds, for paper,
+the table of k, T_k, α_k, the paper's bound T_k + α_k·U_allow and the exact value of
+σ*_k, for bounds the table of the certified steps and the size of the evidence.
+Progress goes to stderr (one line per k or per second; ``--quiet`` silences it).
+``--json`` prints one JSON object (DESIGN §8: ``lower``, ``upper`` exact as ``"p/q"``/``"n"``/``"inf"``, the floats
 ``lower_float``/``upper_float`` (the string ``"inf"`` when infinite: strict JSON),
 ``almost_sure``, ``certified``, ``epsilon``, ``mode``, ``iterations``, ``seconds``,
 ``states``, ``observations``, ``supports``, ``winning_supports``, ``upper_paper``,
@@ -112,14 +113,14 @@ def _line(text: str, res) -> str:
                "almost surely" if res.almost_sure else "the initial belief support is not "
                "winning: no strategy reaches the target almost surely")
         if ans is None:
-            return f"{text}: unknown (NOT certified: {res.reason})"
+            return f"{text}: unknown ({res.reason})"
         if isinstance(ans, bool):
             return f"{text}: {'true' if ans else 'false'} (certified: {why})"
         return f"{text} {'=' if ans == '1' else '<'} 1 (certified: {why})"
     if res.certified:
         tag = f"certified: {res.criterion}" if res.criterion else "certified"
-    else:
-        tag = f"NOT certified: {res.reason}"
+    else:  # the criterion is not met; what is printed is still proven (--cert checks it)
+        tag = f"gap not within ε: {res.reason}; the bounds are still sound"
     if res.method == "paper":
         tag += f", k={res.k}"
     elif res.k:

@@ -272,7 +272,7 @@ def test_random_pomdps_bounds_and_paper_intersect(problem):
     assert max(full.lower, paper.lower) <= min(full.upper, paper.upper)
 
 
-def test_time_limit_keeps_sound_bounds_and_cli_exit_3(tmp_path):
+def test_time_limit_keeps_sound_bounds_and_cli_exit_3(tmp_path, capsys):
     p = grid()
     win = _win(p)
     r = bounds(p, win, F(1, 10**6), "mult", time_limit=2, closure=False)
@@ -286,6 +286,8 @@ def test_time_limit_keeps_sound_bounds_and_cli_exit_3(tmp_path):
                  "--method", "bounds", "--epsilon", "0.000001", "--time-limit", "2",
                  "--quiet"])
     assert code == 3
+    line = capsys.readouterr().out.strip()  # a limit: not within ε, but nothing unproven
+    assert "(gap not within ε: time limit; the bounds are still sound" in line, line
 
 
 # -- the integer lower certification (symbolic/lowercert.py) -----------------------------
