@@ -2473,15 +2473,6 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         if it.upper < best_upper:
             best_upper = it.upper  # σ*_k's exact value: its evidence is the DAG + chain
             stats["sigma_k"] = (it, chain)
-        tk = it.history[-1].T if it.history else Fraction(0)  # (it.lower: maybe closed)
-        if tk > best_lower:
-            sub = _from_dag(problem, it, corners)  # T_k's DAG as points (no DAG in the cert)
-            if sub is not None:
-                sub.fib = base_sub.fib
-                lo = sum((pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs),
-                         Fraction(0))
-                if lo > best_lower:
-                    best_lower, best_sub = lo, sub
         if it.closed is not None:
             got = _from_closed(problem, win, it, corners)
             if got is not None:
@@ -2500,6 +2491,16 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
                                             history, True,
                                             "finite belief MDP solved exactly: lower = upper",
                                             "exact", 0, stats)
+        # (after the closure: a closed DAG can be large, and its exact solution is better)
+        tk = it.history[-1].T if it.history else Fraction(0)  # (it.lower: maybe closed)
+        if tk > best_lower:
+            sub = _from_dag(problem, it, corners)  # T_k's DAG as points (no DAG in the cert)
+            if sub is not None:
+                sub.fib = base_sub.fib
+                lo = sum((pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs),
+                         Fraction(0))
+                if lo > best_lower:
+                    best_lower, best_sub = lo, sub
         if stats.get("sigma_k") or best_sub is not base_sub:  # Algorithm 1 may meet ε
             report(0, best_lower, best_upper, True)
             crit = _crit(epsilon, mode, best_lower, best_upper)
