@@ -5,8 +5,9 @@
 
 For every row (model in ``models/``, reward structure = the paper's cost setting):
 
-* ``surecost`` — the default solver (Algorithm 1 plus the exact solution of the belief MDP
-  once it turns out finite): exact [lower, upper], the horizon k reached, median time of
+* ``surecost`` — ``--method paper``, the API's default (Algorithm 1 plus the exact
+  solution of the belief MDP once it turns out finite): exact [lower, upper], the
+  horizon k reached, median time of
   ``--repeat`` runs (wall and CPU; model parsing excluded, one warm-up run first);
 * ``paper rule`` — Algorithm 1 alone (``exact_closure=False``), stopped by the paper's
   multiplicative rule with ε = 0.1, or at the paper's iteration count when the rule does
@@ -127,7 +128,8 @@ def section(rows, repeat: int, engine: str = "fast") -> str:
         "time in parentheses) on a 2-core machine shared with other jobs, Python "
         f"{platform.python_version()}, belief-DAG engine `{engine}`. Bounds are exact "
         "rationals (shown as decimals when "
-        "long). *surecost*: the default solver (Algorithm 1, plus the exact solution of the "
+        "long). *surecost*: `--method paper`, the API's default (Algorithm 1, plus the "
+        "exact solution of the "
         "belief MDP restricted to Allow once it turns out finite, which gives lower = upper). "
         "*paper rule*: Algorithm 1 alone, stopped by α_k·U_allow ≤ 0.1·T_k; on the grid the "
         "rule does not fire for a long time (α_k·U_allow ≈ 8 at k = 10), so it runs to the "
@@ -154,7 +156,7 @@ def section(rows, repeat: int, engine: str = "fast") -> str:
             f"{r['pk']} | {r['ptime']} | {r['pval']} | {speed:.1f}× |")
     lines += [
         "",
-        "Speed-up = paper time / surecost CPU time (the default solver; CPU time because "
+        "Speed-up = paper time / surecost CPU time (`--method paper`; CPU time because "
         "the machine is shared — wall time is in the same column). On the grid rows the "
         "time is for k = 1..6 and 1..10 (the paper's iteration counts), where the paper's "
         "rule has not fired for us: the exact belief DAG grows about 4× per step (466k "
