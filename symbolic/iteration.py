@@ -414,7 +414,7 @@ def solve_closed(dag: BeliefDAG, max_nodes: int = 200_000, max_rounds: int = 50
     x ≤ c + P_a x for every allowed a; then x = B x = V* ≤ optCost ≤ Val(π) = x.
     None when the DAG is not closed, too large, has a zero-cost cycle, or π is improper.
     """
-    from .chain import _sccs, solve_rows
+    from .chain import _sccs
 
     if not closed(dag):
         return None
@@ -440,12 +440,22 @@ def solve_closed(dag: BeliefDAG, max_nodes: int = 200_000, max_rounds: int = 50
         for comp in _sccs(list(zero), lambda i: zero.get(i, ())):
             if len(comp) > 1 or comp[0] in zero.get(comp[0], ()):
                 return None
-    # Float value iteration (Gauss-Seidel) for a starting policy.
+    # Float value iteration (Gauss-Seidel) for a starting policy. It stops early once the
+    # greedy policy has not changed for as many sweeps as it took to settle (at least
+    # STABLE_SWEEPS): on F(3) the values need ~2^30 sweeps to converge, the policy none,
+    # and the full budget was 600 000 sweeps (14 s). Exact policy iteration decides
+    # anyway; if it fails from an early policy, the iteration resumes to its budget.
     fq = {i: [(a, float(c), [(j, float(p)) for j, p in dist]) for a, c, dist in row]
           for i, row in q.items()}
     v = dict.fromkeys(nodes, 0.0)
     budget = max(50, 20_000_000 // (1 + sum(len(r) for r in fq.values())))
-    for _ in range(budget):
+
+    def greedy() -> dict:
+        return {i: min(fq[i], key=lambda e: e[1] + sum(p * v[j] for j, p in e[2]))[0]
+                for i in nodes}
+
+    sweeps, last, since, early = 0, None, 0, True
+    while sweeps < budget:
         delta = 0.0
         for i in nodes:
             best = min(c + sum(p * v[j] for j, p in dist) for _, c, dist in fq[i])
@@ -453,12 +463,29 @@ def solve_closed(dag: BeliefDAG, max_nodes: int = 200_000, max_rounds: int = 50
             if d > delta:
                 delta = d
             v[i] = best
+        sweeps += 1
         if delta <= 1e-12 * (1.0 + max(v.values(), default=0.0)):
             break
-    policy = {}
-    for i in nodes:
-        policy[i] = min(fq[i], key=lambda e: e[1] + sum(p * v[j] for j, p in e[2]))[0]
-    # Exact policy iteration.
+        if early and sweeps % 64 == 0:
+            pol = greedy()
+            if pol != last:
+                last, since = pol, sweeps
+            elif sweeps - since >= max(STABLE_SWEEPS, since):
+                got = _policy_iteration(q, nodes, pol, max_rounds)
+                if got is not None:
+                    return got
+                early = False  # resume the value iteration to its budget
+    return _policy_iteration(q, nodes, greedy(), max_rounds)
+
+
+STABLE_SWEEPS = 1024  # solve_closed: the greedy policy unchanged this long stops the VI
+
+
+def _policy_iteration(q: dict, nodes: list, policy: dict, max_rounds: int
+                      ) -> ClosedSolution | None:
+    """Exact policy iteration from ``policy`` (see :func:`solve_closed`), or None."""
+    from .chain import solve_rows
+
     for rounds in range(1, max_rounds + 1):
         rows = {}
         for i in nodes:

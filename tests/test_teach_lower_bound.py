@@ -49,6 +49,24 @@ def test_solve_reproduces_the_optimum(tmp_path, n, value):
     assert res.certified and res.lower <= value <= res.upper, (res.lower, res.upper)
 
 
+def test_f3_is_solved_exactly_by_both_methods_and_its_certificate_checks(tmp_path):
+    """F(3): optCost = 3·2^30 − 2 exactly (Algorithm 1 alone would need ~2^30 steps). The
+    finite belief MDP's solution starts policy iteration from a value iteration that stops
+    once its greedy policy is stable (the values converge only after ~2^30 sweeps)."""
+    from surecost import cli
+    from surecost.checker.check import check_files
+
+    path = tmp_path / "f3.prism"
+    path.write_text(teach.lower_bound(3))
+    model = load_model(path)
+    for method in ("paper", "bounds"):
+        res = api.solve(model, _prop(model), method=method, time_limit=60)
+        assert res.certified and res.lower == res.upper == 3 * 2**30 - 2, method
+    cert = tmp_path / "f3.json"
+    assert cli.main(["solve", str(path), "-q", "--cert", str(cert)]) == 0
+    assert check_files(path, cert).verdict == "VERIFIED"
+
+
 @pytest.mark.parametrize("n,value,k", [(1, 10, 26), (2, 190, 565)])
 def test_algorithm1_alone_brackets_the_optimum(tmp_path, n, value, k):
     """The paper's loop without the exact closure of the finite belief MDP."""
@@ -122,3 +140,21 @@ def test_cli_strategy_file_evaluates_to_the_optimum(tmp_path, n):
     assert r.returncode == 0, r.stderr
     d = json.loads(r.stdout)
     assert (d["probability"], d["value"]) == ("1", str(teach.lower_bound_value(n))), d
+
+
+def test_closed_solution_resumes_value_iteration_when_the_early_policy_fails(tmp_path,
+                                                                             monkeypatch):
+    """If policy iteration fails from the early-stopped value iteration's policy, the value
+    iteration goes on to its budget and policy iteration runs again (same exact value)."""
+    from surecost.symbolic import iteration as I
+
+    model = _model(2, tmp_path)
+    real, calls = I._policy_iteration, []
+
+    def first_fails(q, nodes, policy, max_rounds):
+        calls.append(dict(policy))
+        return None if len(calls) == 1 else real(q, nodes, policy, max_rounds)
+
+    monkeypatch.setattr(I, "_policy_iteration", first_fails)
+    res = api.solve(model, _prop(model), method="paper")
+    assert res.lower == res.upper == 190 and len(calls) == 2
