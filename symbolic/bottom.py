@@ -610,34 +610,30 @@ class Timeout(Exception):
     pass
 
 
-def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None,
-              qint: bool = False):
-    """Reachable (node, state) pairs of the product chain and its rows (arrays).
+class _Stepper:
+    """The rows of given pairs of a controller's product chain (:func:`fsc_pairs`):
+    ``step(keys, want_q)`` = (row owner index into keys, successor state, successor node,
+    D·δ (int64 with ``qint``, else Python integers) or None, float δ), or None when an
+    action is not enabled or a successor observation has no next node."""
 
-    Returns (keys sorted, src, dst, qint, qf, exit mask, node_act) or None when an
-    action is not enabled or a successor observation has no next node. The integer
-    probabilities D·δ are Python integers (object arrays), or int64 with ``qint``
-    (only when ``kit.intok``: D < 2^62, so they and their row sums ≤ D fit).
-    """
-    qint = qint and kit.intok
-    n = kit.n
-    nz = kit.problem.n_obs
-    nn = len(nodes)
-    node_act = np.array([a for _, a, _ in nodes], dtype=np.int64)
-    nk, nv = [], []
-    for i, (_, _, nxt) in enumerate(nodes):
-        for z, j in nxt.items():
-            nk.append(i * nz + z)
-            nv.append(j)
-    nk = np.array(nk, dtype=np.int64)
-    order = np.argsort(nk, kind="stable")
-    nk, nv = nk[order], np.array(nv, dtype=np.int64)[order]
-    del nn
+    def __init__(self, kit: Kit, nodes: list, node_act: np.ndarray, qint: bool = True):
+        self.kit, self.node_act, self.qint = kit, node_act, qint and kit.intok
+        nz = self.nz = kit.problem.n_obs
+        nk, nv = [], []
+        for i, (_, _, nxt) in enumerate(nodes):
+            for z, j in nxt.items():
+                nk.append(i * nz + z)
+                nv.append(j)
+        nk = np.array(nk, dtype=np.int64)
+        order = np.argsort(nk, kind="stable")
+        self.nk, self.nv = nk[order], np.array(nv, dtype=np.int64)[order]
 
-    def step(keys, want_q=True):
+    def __call__(self, keys, want_q=True):
+        kit, nk, nv, nz, qint = self.kit, self.nk, self.nv, self.nz, self.qint
+        n = kit.n
         nd, st = keys // n, keys % n
         out_src, out_t, out_nd2, out_q, out_qf = [], [], [], [], []
-        act = node_act[nd]
+        act = self.node_act[nd]
         for a in np.unique(act):
             sel = np.nonzero(act == a)[0]
             if not kit.en[a][st[sel]].all():
@@ -660,6 +656,21 @@ def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None,
         return (cat(out_src, np.int64), cat(out_t, np.int64), cat(out_nd2, np.int64),
                 cat(out_q, np.int64 if qint else object) if want_q else None,
                 cat(out_qf, np.float64))
+
+
+def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None,
+              qint: bool = False):
+    """Reachable (node, state) pairs of the product chain and its rows (arrays).
+
+    Returns (keys sorted, src, dst, qint, qf, exit mask, node_act) or None when an
+    action is not enabled or a successor observation has no next node. The integer
+    probabilities D·δ are Python integers (object arrays), or int64 with ``qint``
+    (only when ``kit.intok``: D < 2^62, so they and their row sums ≤ D fit).
+    """
+    qint = qint and kit.intok
+    n = kit.n
+    node_act = np.array([a for _, a, _ in nodes], dtype=np.int64)
+    step = _Stepper(kit, nodes, node_act, qint)
 
     start = np.unique(np.array([nd * n + s for nd, s in init_pairs if not kit.tmask[s]],
                                dtype=np.int64))
@@ -698,11 +709,168 @@ def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None,
     return keys, si, dst, qi, qf, exitp, node_act
 
 
+class PairCache:
+    """The reachable pairs and rows of the last controller :func:`fsc_pairs_cached` built
+    (for the next check of a grown or re-pointed controller).
+
+    ``sig[i]`` = (z, a, sorted next items) of node i when the rows were built; ``keys``
+    the reachable pair keys (sorted), ``ptr`` the row starts (rows sorted by source),
+    ``dst`` (indices into ``keys``) and ``q`` (int64 D·δ) the entries. A pair's row is a
+    function of its state and its node's (a, next) alone (and of the kit), so a pair whose
+    node has the same signature has the same row."""
+
+    def __init__(self):
+        self.kit = None
+        self.sig: list = []
+        self.keys = None
+        self.ptr = None
+        self.dst = None
+        self.q = None
+        self.stats = {"full": 0, "incremental": 0, "expanded": 0, "kept": 0}
+
+
+INCREMENTAL = True  # certify_fsc with a PairCache re-uses the rows of unchanged nodes (A/B)
+
+
+def _node_sig(nodes: list) -> list:
+    return [(z, a, tuple(sorted(nxt.items()))) for z, a, nxt in nodes]
+
+
+def fsc_pairs_cached(kit: Kit, nodes: list, init_pairs: list, deadline: float | None,
+                     cache: PairCache):
+    """:func:`fsc_pairs` (with int64 probabilities) through ``cache``: the same reachable
+    pairs and rows, with the rows sorted by source, computed from the rows cached for the
+    pairs whose node kept its signature; only the other pairs are expanded.
+
+    S = kept ∪ expanded is closed under successors: a kept pair's successors are the same
+    pairs as before (in the cached reachable set: kept, or seeds of the expansion), an
+    expanded pair's are marked or expanded. The reachable pairs are then found from the
+    initial pairs by a forward search on S's rows, so the result is exactly
+    :func:`fsc_pairs`'s (tests/test_bottom_incremental.py). Returns (keys, src, dst, q,
+    exit mask, node_act) or None (as :func:`fsc_pairs`); ``cache`` is updated only on
+    success."""
+    n = kit.n
+    sig = _node_sig(nodes)
+    nn = len(nodes)
+    node_act = np.array([a for _, a, _ in nodes], dtype=np.int64)
+    start = np.unique(np.array([nd * n + s for nd, s in init_pairs if not kit.tmask[s]],
+                               dtype=np.int64))
+    got = None
+    if cache.kit is kit and cache.keys is not None and nn * n <= _DENSE:
+        got = _pairs_from_cache(kit, nodes, sig, node_act, start, deadline, cache)
+    if got is None:  # no cache, or S met a bad pair (maybe unreachable): the full search
+        got = fsc_pairs(kit, nodes, init_pairs, deadline, qint=True)
+        if got is None:
+            return None
+        keys, si, dst, qi, _, exitp, node_act = got
+        perm = np.argsort(si, kind="stable")
+        src, dst, q = si[perm], dst[perm], qi[perm]
+        cache.stats["full"] += 1
+    else:
+        keys, src, dst, q, exitp = got
+        cache.stats["incremental"] += 1
+    ptr = np.zeros(len(keys) + 1, dtype=np.int64)
+    if len(src):
+        np.cumsum(np.bincount(src, minlength=len(keys)), out=ptr[1:])
+    cache.kit, cache.sig, cache.keys, cache.ptr = kit, sig, keys, ptr
+    cache.dst = dst.astype(np.int32) if len(keys) < (1 << 31) else dst
+    cache.q = q
+    return keys, src, dst, q, exitp, node_act
+
+
+def _pairs_from_cache(kit: Kit, nodes: list, sig: list, node_act, start, deadline,
+                      cache: PairCache):
+    """The incremental part of :func:`fsc_pairs_cached`: (keys, src, dst, q, exit mask),
+    or None when an expanded pair is bad (then the caller runs the full search: the
+    pair may be unreachable)."""
+    import scipy.sparse as sp
+    from scipy.sparse.csgraph import breadth_first_order
+
+    n = kit.n
+    nn = len(nodes)
+    osig, okeys, optr, odst, oq = cache.sig, cache.keys, cache.ptr, cache.dst, cache.q
+    changed = np.ones(nn, dtype=bool)
+    for i in range(min(nn, len(osig))):
+        changed[i] = osig[i] != sig[i]
+    ond = okeys // n
+    kept = np.zeros(len(okeys), dtype=bool)
+    ok_nd = ond < nn
+    kept[ok_nd] = ~changed[ond[ok_nd]]
+    cnt = np.diff(optr)
+    krow = np.repeat(kept, cnt)
+    hit = np.zeros(len(okeys), dtype=bool)
+    hit[odst[krow]] = True  # successors of kept pairs: kept, or seeds of the expansion
+    seeds = okeys[hit & ~kept]
+    mask = np.zeros(nn * n, dtype=bool)
+    kkeys = okeys[kept]
+    mask[kkeys] = True
+    frontier = np.unique(np.concatenate([start, seeds]))
+    frontier = frontier[~mask[frontier]]
+    mask[frontier] = True
+    exp = [frontier]
+    # expansion of the new and re-pointed pairs (fsc_pairs' search, kept pairs marked)
+    step = _Stepper(kit, nodes, node_act, True)
+    while len(frontier):
+        if deadline is not None and time.monotonic() > deadline:
+            raise Timeout
+        got = step(frontier, False)
+        if got is None:
+            return None
+        _, t, nd2, _, _ = got
+        cand = np.unique(nd2 * n + t)
+        frontier = cand[~mask[cand]]
+        mask[frontier] = True
+        exp.append(frontier)
+    ekeys = np.sort(np.concatenate(exp))
+    got = step(ekeys, True) if len(ekeys) else None
+    if len(ekeys) and got is None:
+        return None
+    skeys = np.nonzero(mask)[0].astype(np.int64)  # S = kept ∪ expanded, sorted
+    NS = len(skeys)
+    # kept rows: cached, re-indexed into S (monotone: stays sorted by source)
+    pos_old = np.searchsorted(skeys, okeys)  # valid where kept or expanded
+    kidx = pos_old[kept]
+    ksrc = np.repeat(kidx, cnt[kept])
+    kdst = pos_old[odst[krow]]
+    kq = oq[krow]
+    if got is not None:
+        si, t, nd2, qi, _ = got
+        perm = np.argsort(si, kind="stable")
+        esrc = np.searchsorted(skeys, ekeys)[si[perm]]
+        edst = np.searchsorted(skeys, nd2[perm] * n + t[perm])
+        eq = qi[perm].astype(np.int64)
+    else:
+        esrc = edst = np.zeros(0, dtype=np.int64)
+        eq = np.zeros(0, dtype=np.int64)
+    ssrc = np.concatenate([ksrc, esrc])
+    sdst = np.concatenate([kdst, edst])
+    sq = np.concatenate([kq, eq])
+    # reachable part of S: forward search from the initial pairs
+    # (one search from an extra vertex NS with an edge to every initial pair)
+    sidx = np.searchsorted(skeys, start)
+    fw = sp.csr_matrix((np.ones(len(ssrc) + len(sidx), dtype=np.int8),
+                        (np.concatenate([ssrc, np.full(len(sidx), NS, dtype=np.int64)]),
+                         np.concatenate([sdst, sidx]))), shape=(NS + 1, NS + 1))
+    got = breadth_first_order(fw, NS, directed=True, return_predecessors=False)
+    reach = np.zeros(NS, dtype=bool)
+    reach[got[got < NS]] = True
+    keep_e = reach[ssrc]
+    newidx = np.cumsum(reach) - 1
+    keys = skeys[reach]
+    src, dst, q = newidx[ssrc[keep_e]], newidx[sdst[keep_e]], sq[keep_e]
+    perm = np.argsort(src, kind="stable")
+    src, dst, q = src[perm], dst[perm], q[perm]
+    exitp = (_rowsum(src, q, len(keys), np.int64) < kit.D).astype(bool)
+    cache.stats["expanded"] += int(len(ekeys))
+    cache.stats["kept"] += int(kept.sum())
+    return keys, src, dst, q, exitp
+
+
 _WRAP = True  # certify_fsc: the int64-residue check when D·X does not fit int64 (A/B, tests)
 
 
 def certify_fsc(problem, m, nodes: list, alpha: list, init: dict, deadline: float | None = None,
-                bits: int = 30, sweeps: int = 50):
+                bits: int = 30, sweeps: int = 50, cache: "PairCache | None" = None):
     """Return {(node, state): Fraction} on the reachable non-target pairs, or a verdict.
 
     ``False`` when the controller is rejected outright (an action not enabled, a missing
@@ -716,6 +884,11 @@ def certify_fsc(problem, m, nodes: list, alpha: list, init: dict, deadline: floa
     large D: 10^12 on Hallway2, whose products reach 2^80) it runs on int64 *residues*
     (:func:`_wrap_sweep`: exact modulo 2^64, the float value decides which integer
     the residue is); else on Python integers.
+
+    With a :class:`PairCache` (int64 models only) the pairs and rows come from
+    :func:`fsc_pairs_cached` (the same chain; only the pairs of new or re-pointed nodes
+    are expanded); everything after that — the graph check, the rounding of the float
+    values, the sweeps — is the same full check on every reachable pair.
     """
     kit = kit_of(m)
     n = kit.n
@@ -725,10 +898,17 @@ def certify_fsc(problem, m, nodes: list, alpha: list, init: dict, deadline: floa
         if z in init:
             init_pairs.extend((init[z], s) for s, _ in bel)
     wrap_ok = _WRAP and kit.intok and kit.cint[0] is not None
-    got = fsc_pairs(kit, nodes, init_pairs, deadline, qint=wrap_ok)
-    if got is None:
-        return False
-    keys, src, dst, qi, qf, exitp, node_act = got
+    sorted_rows = cache is not None and INCREMENTAL and wrap_ok
+    if sorted_rows:
+        got = fsc_pairs_cached(kit, nodes, init_pairs, deadline, cache)
+        if got is None:
+            return False
+        keys, src, dst, qi, exitp, node_act = got
+    else:
+        got = fsc_pairs(kit, nodes, init_pairs, deadline, qint=wrap_ok)
+        if got is None:
+            return False
+        keys, src, dst, qi, qf, exitp, node_act = got
     N = len(keys)
     if not _reach_back(N, src, dst, exitp).all():
         return False
@@ -769,8 +949,11 @@ def certify_fsc(problem, m, nodes: list, alpha: list, init: dict, deadline: floa
         X = np.empty(N, dtype=object)
         X[:] = [int(v) for v in Xf.tolist()]
         q = qi
-    perm = np.argsort(src, kind="stable")
-    s_src, s_dst, s_q = src[perm], dst[perm], q[perm]
+    if sorted_rows:
+        s_src, s_dst, s_q = src, dst, q
+    else:
+        perm = np.argsort(src, kind="stable")
+        s_src, s_dst, s_q = src[perm], dst[perm], q[perm]
     if wrap:
         X = _wrap_sweep(s_src, s_dst, s_q, cint, X, D, b, sweeps, deadline)
         if X is None:

@@ -1866,14 +1866,16 @@ def improve_fsc(m: _Model, win, U: _Upper, roots: list, deadline: float | None =
 # Stage 3: exact certification.
 
 def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int],
-                  m: _Model | None = None, deadline: float | None = None):
+                  m: _Model | None = None, deadline: float | None = None, cache=None):
     """Return an exact :class:`FSC` (values on reachable pairs) or None.
 
     ``nodes[i] = (z, a, next)`` (next over non-target observations), ``alpha[i]`` the
     float values over class z; ``init[z0]`` the initial node. With the float model ``m``
     the check runs vectorised in int64 (``bottom.certify_fsc``) and falls back to the
     Fraction path below only when that check cannot decide; past ``deadline`` (monotonic)
-    the vectorised check returns None (bounded work per call).
+    the vectorised check returns None (bounded work per call). ``cache``: a
+    ``bottom.PairCache`` kept between the checks of one search (the chain's rows of the
+    nodes that did not change are re-used; the check itself is the full one).
     """
     from .chain import solve_rows
 
@@ -1884,7 +1886,7 @@ def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int]
         from .bottom import Timeout, certify_fsc
 
         try:
-            fast = certify_fsc(problem, m, nodes, alpha, init, deadline)
+            fast = certify_fsc(problem, m, nodes, alpha, init, deadline, cache=cache)
         except Timeout:
             return None
         if fast is False:
@@ -2478,6 +2480,9 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     # stops when the predicted cost of certifying what it has would reach the deadline.
     ccost: dict = {"lower": []}
     rows_checked = 0  # lower.rows at the last lower check
+    from .bottom import PairCache
+
+    ucache = PairCache()  # the upper checks' chain rows, re-used for unchanged nodes
 
     def est_upper() -> float:
         t_u, n_u = ccost.get("upper", (0.0, 0))
@@ -2512,7 +2517,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         t0 = time.monotonic()
         nn, npts, rows = len(upper.nodes), lower.count, lower.rows
         if len(init) == len(search.roots):
-            fsc = certify_upper(problem, upper.nodes, upper.alpha, init, m, udead)
+            fsc = certify_upper(problem, upper.nodes, upper.alpha, init, m, udead, ucache)
             if fsc is not None:
                 hi = fsc.upper(problem)
                 if hi < best_upper:
@@ -2532,6 +2537,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         t2 = time.monotonic()
         stats.setdefault("certify", []).append((round(t1 - t0, 3), round(t2 - t1, 3),
                                                 npts if with_lower else 0, nn))
+        stats["upper_rows"] = dict(ucache.stats)
         if sub is not None:
             lo = sum((pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs), Fraction(0))
             if lo > best_lower:
