@@ -798,8 +798,9 @@ def _pairs_from_cache(kit: Kit, nodes: list, sig: list, node_act, start, deadlin
     kept[ok_nd] = ~changed[ond[ok_nd]]
     cnt = np.diff(optr)
     krow = np.repeat(kept, cnt)
+    kd = odst[krow]
     hit = np.zeros(len(okeys), dtype=bool)
-    hit[odst[krow]] = True  # successors of kept pairs: kept, or seeds of the expansion
+    hit[kd] = True  # successors of kept pairs: kept, or seeds of the expansion
     seeds = okeys[hit & ~kept]
     mask = np.zeros(nn * n, dtype=bool)
     kkeys = okeys[kept]
@@ -831,8 +832,9 @@ def _pairs_from_cache(kit: Kit, nodes: list, sig: list, node_act, start, deadlin
     pos_old = np.searchsorted(skeys, okeys)  # valid where kept or expanded
     kidx = pos_old[kept]
     ksrc = np.repeat(kidx, cnt[kept])
-    kdst = pos_old[odst[krow]]
+    kdst = pos_old[kd]
     kq = oq[krow]
+    del kd
     if got is not None:
         si, t, nd2, qi, _ = got
         perm = np.argsort(si, kind="stable")
@@ -842,25 +844,36 @@ def _pairs_from_cache(kit: Kit, nodes: list, sig: list, node_act, start, deadlin
     else:
         esrc = edst = np.zeros(0, dtype=np.int64)
         eq = np.zeros(0, dtype=np.int64)
+    # S's rows sorted by source (two sorted runs: a merge), then the reachable part of S:
+    # one forward search from an extra vertex NS with an edge to every initial pair
     ssrc = np.concatenate([ksrc, esrc])
-    sdst = np.concatenate([kdst, edst])
-    sq = np.concatenate([kq, eq])
-    # reachable part of S: forward search from the initial pairs
-    # (one search from an extra vertex NS with an edge to every initial pair)
+    perm = np.argsort(ssrc, kind="stable")
+    ssrc = ssrc[perm]
+    sdst = np.concatenate([kdst, edst])[perm]
+    sq = np.concatenate([kq, eq])[perm]
+    del perm, ksrc, kdst, kq
     sidx = np.searchsorted(skeys, start)
+    sptr = np.zeros(NS + 2, dtype=np.int64)
+    np.cumsum(np.bincount(ssrc, minlength=NS), out=sptr[1:NS + 1])
+    sptr[NS + 1] = sptr[NS] + len(sidx)
     fw = sp.csr_matrix((np.ones(len(ssrc) + len(sidx), dtype=np.int8),
-                        (np.concatenate([ssrc, np.full(len(sidx), NS, dtype=np.int64)]),
-                         np.concatenate([sdst, sidx]))), shape=(NS + 1, NS + 1))
+                        np.concatenate([sdst, sidx]), sptr), shape=(NS + 1, NS + 1))
     got = breadth_first_order(fw, NS, directed=True, return_predecessors=False)
+    del fw
     reach = np.zeros(NS, dtype=bool)
     reach[got[got < NS]] = True
-    keep_e = reach[ssrc]
-    newidx = np.cumsum(reach) - 1
-    keys = skeys[reach]
-    src, dst, q = newidx[ssrc[keep_e]], newidx[sdst[keep_e]], sq[keep_e]
-    perm = np.argsort(src, kind="stable")
-    src, dst, q = src[perm], dst[perm], q[perm]
-    exitp = (_rowsum(src, q, len(keys), np.int64) < kit.D).astype(bool)
+    if reach.all():
+        keys, src, dst, q = skeys, ssrc, sdst, sq
+    else:  # (filtering keeps the rows sorted: the renumbering is monotone)
+        keep_e = reach[ssrc]
+        newidx = np.cumsum(reach) - 1
+        keys = skeys[reach]
+        src, dst, q = newidx[ssrc[keep_e]], newidx[sdst[keep_e]], sq[keep_e]
+    qsum = np.zeros(len(keys), dtype=np.int64)
+    if len(src):
+        starts = np.concatenate([[0], np.nonzero(np.diff(src))[0] + 1])
+        qsum[src[starts]] = np.add.reduceat(q, starts)
+    exitp = qsum < kit.D
     cache.stats["expanded"] += int(len(ekeys))
     cache.stats["kept"] += int(kept.sum())
     return keys, src, dst, q, exitp
