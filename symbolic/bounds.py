@@ -45,7 +45,8 @@ Three stages, the first two in floats (numpy), the last one exact:
    x(n, s) ≥ c(s, a_n) + Σ_t δ(s, a_n, t)·x(next_n[O(t)], t) exactly (vectorised over
    integers scaled by the common denominator, ``bottom.certify_fsc``; else a few exact
    upward sweeps, else — small chains only — the exact linear solve), plus the graph
-   check (every reachable pair reaches T). Lower (``lowercert.py``): corners and point
+   check (every reachable pair reaches T); the chain's rows of the nodes whose action and
+   next did not change since the last check are re-used (``bottom.PairCache``). Lower (``lowercert.py``): corners and point
    values rounded down to the 2^-30 grid, beliefs to integer weights with 31 significant
    bits per entry (support kept), then v ≤ min_{a ∈ Allow} [c(b, a) + Σ_z P(z|b,a)·L_j(b^{a,z})]
    checked in integers, where L_j is the corners plus the sawtooth term of one
@@ -97,7 +98,9 @@ ANCHOR = True  # build the belief-anchor bottom controller (stage 1); False: A/B
 ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40, "keep_gain": 0.01}
 # seconds of the anchor stage's hard share from which it gets 120 000 pairs instead of 60 000;
 # off: at 300 s on the loaded machine (hard share 119 s) the 120 000 rounds were cut at 31.95
-# (60 000: 31.60, converged), [17.53, 31.62] against [18.18, 31.36]; untried at 600 s
+# (60 000: 31.60, converged), [17.53, 31.62] against [18.18, 31.36]; at 600 s (jobs 1,
+# session 8, ANCHOR_LONG = 200) [18.98, 30.75] against [19.18, 30.99]: the anchor stage
+# took 118 s instead of 50 s (settled at 31.19, not 29.63), the same gap (62 %)
 ANCHOR_LONG = math.inf
 _BIG = 1e300
 IMPROVE_SHARE = 0.5  # policy iteration after a search chunk: this share of its time
