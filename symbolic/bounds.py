@@ -45,10 +45,11 @@ Three stages, the first two in floats (numpy), the last one exact:
    x(n, s) ≥ c(s, a_n) + Σ_t δ(s, a_n, t)·x(next_n[O(t)], t) exactly (vectorised over
    integers scaled by the common denominator, ``bottom.certify_fsc``; else a few exact
    upward sweeps, else — small chains only — the exact linear solve), plus the graph
-   check (every reachable pair reaches T); the chain's rows of the nodes whose action and
-   next did not change since the last check are re-used (``bottom.PairCache``).
-   Lower (``lowercert.py``): corners and point values rounded down to the 2^-30 grid,
-   beliefs to integer weights with 31 significant bits per entry (support kept), then v ≤ min_{a ∈ Allow} [c(b, a) + Σ_z P(z|b,a)·L_j(b^{a,z})]
+   check (every reachable pair reaches T); between checks, the chain's rows of the nodes
+   whose action and next did not change are re-used (``bottom.PairCache``).
+   Lower (``lowercert.py``): corners and point
+   values rounded down to the 2^-30 grid, beliefs to integer weights with 31 significant
+   bits per entry (support kept), then v ≤ min_{a ∈ Allow} [c(b, a) + Σ_z P(z|b,a)·L_j(b^{a,z})]
    checked in integers, where L_j is the corners plus the sawtooth term of one
    float-chosen *witness* point j, or max(Lc, L_FIB) (witness FIB) where that is larger
    (both ≤ max(L_saw, L_FIB), so passing implies the full check);
