@@ -45,7 +45,9 @@ Three stages, the first two in floats (numpy), the last one exact:
    x(n, s) ≥ c(s, a_n) + Σ_t δ(s, a_n, t)·x(next_n[O(t)], t) exactly (vectorised over
    integers scaled by the common denominator, ``bottom.certify_fsc``; else a few exact
    upward sweeps, else — small chains only — the exact linear solve), plus the graph
-   check (every reachable pair reaches T). Lower (``lowercert.py``): corners and point
+   check (every reachable pair reaches T); between checks, the chain's rows of the nodes
+   whose action and next did not change are re-used (``bottom.PairCache``).
+   Lower (``lowercert.py``): corners and point
    values rounded down to the 2^-30 grid, beliefs to integer weights with 31 significant
    bits per entry (support kept), then v ≤ min_{a ∈ Allow} [c(b, a) + Σ_z P(z|b,a)·L_j(b^{a,z})]
    checked in integers, where L_j is the corners plus the sawtooth term of one
@@ -97,7 +99,9 @@ ANCHOR = True  # build the belief-anchor bottom controller (stage 1); False: A/B
 ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40, "keep_gain": 0.01}
 # seconds of the anchor stage's hard share from which it gets 120 000 pairs instead of 60 000;
 # off: at 300 s on the loaded machine (hard share 119 s) the 120 000 rounds were cut at 31.95
-# (60 000: 31.60, converged), [17.53, 31.62] against [18.18, 31.36]; untried at 600 s
+# (60 000: 31.60, converged), [17.53, 31.62] against [18.18, 31.36]; at 600 s (jobs 1,
+# session 8, ANCHOR_LONG = 200) [18.98, 30.75] against [19.18, 30.99]: the anchor stage
+# took 118 s instead of 50 s (settled at 31.19, not 29.63), the same gap (62 %)
 ANCHOR_LONG = math.inf
 _BIG = 1e300
 IMPROVE_SHARE = 0.5  # policy iteration after a search chunk: this share of its time
@@ -1866,14 +1870,16 @@ def improve_fsc(m: _Model, win, U: _Upper, roots: list, deadline: float | None =
 # Stage 3: exact certification.
 
 def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int],
-                  m: _Model | None = None, deadline: float | None = None):
+                  m: _Model | None = None, deadline: float | None = None, cache=None):
     """Return an exact :class:`FSC` (values on reachable pairs) or None.
 
     ``nodes[i] = (z, a, next)`` (next over non-target observations), ``alpha[i]`` the
     float values over class z; ``init[z0]`` the initial node. With the float model ``m``
     the check runs vectorised in int64 (``bottom.certify_fsc``) and falls back to the
     Fraction path below only when that check cannot decide; past ``deadline`` (monotonic)
-    the vectorised check returns None (bounded work per call).
+    the vectorised check returns None (bounded work per call). ``cache``: a
+    ``bottom.PairCache`` kept between the checks of one search (the chain's rows of the
+    nodes that did not change are re-used; the check itself is the full one).
     """
     from .chain import solve_rows
 
@@ -1884,7 +1890,7 @@ def certify_upper(problem, nodes: list[tuple], alpha: list, init: dict[int, int]
         from .bottom import Timeout, certify_fsc
 
         try:
-            fast = certify_fsc(problem, m, nodes, alpha, init, deadline)
+            fast = certify_fsc(problem, m, nodes, alpha, init, deadline, cache=cache)
         except Timeout:
             return None
         if fast is False:
@@ -2574,6 +2580,9 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     # stops when the predicted cost of certifying what it has would reach the deadline.
     ccost: dict = {"lower": []}
     rows_checked = 0  # lower.rows at the last lower check
+    from .bottom import PairCache
+
+    ucache = PairCache()  # the upper checks' chain rows, re-used for unchanged nodes
 
     def est_upper() -> float:
         t_u, n_u = ccost.get("upper", (0.0, 0))
@@ -2608,7 +2617,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         t0 = time.monotonic()
         nn, npts, rows = len(upper.nodes), lower.count, lower.rows
         if len(init) == len(search.roots):
-            fsc = certify_upper(problem, upper.nodes, upper.alpha, init, m, udead)
+            fsc = certify_upper(problem, upper.nodes, upper.alpha, init, m, udead, ucache)
             if fsc is not None:
                 hi = fsc.upper(problem)
                 if hi < best_upper:
@@ -2628,6 +2637,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         t2 = time.monotonic()
         stats.setdefault("certify", []).append((round(t1 - t0, 3), round(t2 - t1, 3),
                                                 npts if with_lower else 0, nn))
+        stats["upper_rows"] = dict(ucache.stats)
         if sub is not None:
             lo = sum((pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs), Fraction(0))
             if lo > best_lower:
