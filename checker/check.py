@@ -10,10 +10,8 @@ exit code (STYLE 10): VERIFIED → 0, NOT VERIFIED → 1, UNKNOWN (bad input) �
 
 from __future__ import annotations
 
-import gc
 import hashlib
 import json
-from contextlib import contextmanager
 from dataclasses import dataclass, field
 from itertools import chain
 from fractions import Fraction
@@ -22,6 +20,9 @@ from typing import Callable
 from math import gcd, lcm
 from operator import mul
 from pathlib import Path
+
+from surecost.grammar.explicit import gc_paused  # reading and checking make no cycles, and
+# each collection would re-scan a large certificate (≈ 20–30 % of the time on a 10 MB DAG)
 
 from .errors import Failed
 from .statewin import NAMES as STATEWIN_NAMES
@@ -129,7 +130,7 @@ def check_files(model_path, cert_path, constants: str | None = None, echo=None) 
     """Check the certificate at ``cert_path`` against the model file at ``model_path``
     (``echo``: called with each obligation's line when it is decided)."""
     try:
-        with _no_gc():
+        with gc_paused():
             cert = json.loads(Path(cert_path).read_text())
     except (OSError, UnicodeDecodeError, ValueError) as e:
         return Report(error=f"cannot read certificate {cert_path}: {e}")
@@ -164,26 +165,12 @@ def check(cert, model_bytes: bytes, build, given_constants: dict | None = None,
     err = validate(cert)
     if err:
         return Report(error=err)
-    with _no_gc():
+    with gc_paused():
         bounds = "subsolution" in cert or "fsc" in cert
         cls = _bounds_checker() if bounds else _PaperChecker
         checker = cls(cert, model_bytes, build, given_constants or {})
         checker.report.echo = echo
         return checker.run()
-
-
-@contextmanager
-def _no_gc():
-    """Pause the cyclic garbage collector: reading and checking make no reference cycles,
-    and with a large certificate in memory each collection would re-scan all of it
-    (≈ 20–30 % of the time on a 10 MB DAG). Memory is freed by reference counting."""
-    was = gc.isenabled()
-    gc.disable()
-    try:
-        yield
-    finally:
-        if was:
-            gc.enable()
 
 
 class _PaperChecker(StateWinMixin):
