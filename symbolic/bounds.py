@@ -100,6 +100,8 @@ ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40, "k
 # (60 000: 31.60, converged), [17.53, 31.62] against [18.18, 31.36]; untried at 600 s
 ANCHOR_LONG = math.inf
 _BIG = 1e300
+FIB_HINT = None  # ``_Lower.hint`` value "L_FIB won at this successor" (rows are ≥ 0; parallel.py
+# sends peer rows as negative numbers, and SubSolution.FIB is -1, so neither can be the marker)
 IMPROVE_SHARE = 0.5  # policy iteration after a search chunk: this share of its time
 
 
@@ -664,7 +666,9 @@ class _Lower:
         self.beliefs: dict[int, list] = {z: [] for z in m.cls}  # (u, x) of every point
         self.value: dict[int, list] = {z: [] for z in m.cls}
         # per point, the rows that gave the successors' lifts when its value was computed:
-        # {(action, class): row}, the exact check's first choice of witness (lowercert.py)
+        # {(action, class): row}, the exact check's first choice of witness (lowercert.py);
+        # FIB_HINT (None) where L_FIB gave the successor's value (the check takes the FIB
+        # term there instead of hunting for a witness point)
         self.hint: dict[int, list] = {z: [] for z in m.cls}
         self.index: dict = {}
         self.count = 0
@@ -767,6 +771,16 @@ class _Lower:
         got = b.lo
         return -1 if got is None or got[3] is not self else got[4]
 
+    def witness_hint(self, b: _Belief):
+        """The check's hint for successor b at its last query: ``FIB_HINT`` when L_FIB
+        gave its value (above the corners and the sawtooth), else :meth:`witness`."""
+        got = b.lo
+        if got is None or got[3] is not self:
+            return -1
+        if got[8] > got[2] + got[1] and got[8] > got[2]:
+            return FIB_HINT
+        return got[4]
+
     @staticmethod
     def key(b: _Belief) -> tuple:
         """The key of b's point in ``index`` (support and exact float entries)."""
@@ -774,7 +788,8 @@ class _Lower:
 
     def add(self, b: _Belief, v: float, hint: dict | None = None) -> bool:
         """Add the point (b, v) or raise b's value to v; True when b is a new point.
-        ``hint``: {(action, class): row} of the witnesses behind v (see ``self.hint``)."""
+        ``hint``: {(action, class): row or FIB_HINT} of the witnesses behind v (see
+        ``self.hint``)."""
         z = b.z
         x = b.x
         # the exact float belief: a key rounded to 9 decimals would merge beliefs that
@@ -984,13 +999,14 @@ def _fib_apply(per: list, cur: np.ndarray) -> np.ndarray:
 
 
 def _float_fib(problem, good: set[int], fv: np.ndarray, budget_s: float = 5.0,
-               tol: float = 1e-9) -> np.ndarray:
+               tol: float = 1e-9, per: list | None = None) -> np.ndarray:
     """The fast informed bound's α-vectors (floats, one row per action, over all states).
 
     α_a(s) = c(s, a) + Σ_z min_{a'} Σ_{t: O(t) = z} δ(s, a, t)·α_{a'}(t) on the ``good``
     (winning, non-target) states for their enabled actions, by value iteration from 0 (so
     every iterate is a sub-solution of that operator); α = 0 on target states and α = fv
     (the corners' H) on the other states; α_a(s) = +inf where a is not enabled in s.
+    ``per``: the operator's data (:func:`_fib_plan` of ``good``) when already built.
     """
     n = problem.n_states
     A = len(problem.actions)
@@ -999,7 +1015,8 @@ def _float_fib(problem, good: set[int], fv: np.ndarray, budget_s: float = 5.0,
                      for s in range(n)])
     if not good:
         return np.tile(base, (A, 1))
-    per = _fib_plan(problem, good)
+    if per is None:
+        per = _fib_plan(problem, good)
     cur = np.tile(base, (A, 1))
     for a, own, _, _, _ in per:
         cur[a, own] = 0.0  # iterate 0 on the enabled (good s, a)
@@ -1024,8 +1041,9 @@ def _fib(problem, win, m: "_Model", fv: np.ndarray, corners: dict, budget_s: flo
 
     t0 = time.monotonic()
     good = _winning_states(win, problem.target)
-    fa = _float_fib(problem, good, fv, 0.5 * budget_s)
-    ex = exact_fib(problem, win, m, fa, corners,
+    per = _fib_plan(problem, good) if good else None  # built once for both (~1 s on RS[7,8])
+    fa = _float_fib(problem, good, fv, 0.5 * budget_s, per=per)
+    ex = exact_fib(problem, win, m, fa, corners, per=per,
                    deadline=time.monotonic() + max(0.5 * budget_s, 2 * (time.monotonic() - t0)))
     if ex is None:
         return None
@@ -1218,8 +1236,8 @@ class _Search:
             hint = {}
             for a in self.acts(b.u):
                 for _, k in _succ(self.m, b, a)[1]:
-                    j = L.witness(k)  # q_lower has just brought k's cache up to date
-                    if j >= 0:
+                    j = L.witness_hint(k)  # q_lower has just brought k's cache up to date
+                    if j is FIB_HINT or j >= 0:
                         hint[(a, k.z)] = j
             if L.add(b, q, hint):
                 self.stored.append(b)

@@ -29,7 +29,7 @@ with u|z = g_z·w'_z the unnormalised successor. Rounding each last term down on
 lowers the right-hand side, so passing the integer check implies (*) exactly. No
 Fraction appears in the loop; floats only *choose* the witness: first the point whose
 float lift the search used for that successor when it computed v (``bounds._Lower.hint``,
-one exact λ), else (or when the check fails with those) the float-best λ·(v − Lc) over
+one exact λ; where the hint says L_FIB gave that value, the FIB term alone), else (or when the check fails with those) the float-best λ·(v − Lc) over
 the live points of the successor's class whose support lies inside the successor's
 (support bits; the others have λ = 0), top few evaluated exactly. The cost and corner
 terms of an action are summed from the point's own weights (Σ_s w(s)·[Q·D·C(s, a) +
@@ -470,10 +470,20 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                     z2 = obs[ck[0]]
                     w = None
                     if tries:
-                        j = hi.get((a, z2))
-                        if j is not None:
+                        j = hi.get((a, z2), -1)
+                        if j is None:  # bounds.FIB_HINT: L_FIB gave the search's value
+                            ft = Lsc * g * fterm(ck) if fq is not None else 0
+                            if ft > 0:
+                                rhs += ft
+                                got[(a, z2)] = FIBW
+                                if rhs >= lhs:
+                                    ok = True
+                                    break
+                                continue
+                            j = -1
+                        if j >= 0:
                             j = of_row.get((z2, j))
-                        if j is not None and alive[j]:
+                        if j is not None and j >= 0 and alive[j]:
                             lf = lift(j, dict(zip(ck[0::2], ck[1::2])))
                             if lf is not None:
                                 w = (j, *lf)
@@ -583,7 +593,7 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
 
 
 def exact_fib(problem, win, m, fa: np.ndarray, corners: dict[int, Fraction],
-              max_rounds: int = 200, deadline: float | None = None):
+              max_rounds: int = 200, deadline: float | None = None, per: list | None = None):
     """Round the float FIB α-vectors (``bounds._float_fib``: actions x states) down to the
     2^-30 grid and repair them in integers until, at every non-target state s of a winning
     support and every action a enabled in s,
@@ -596,6 +606,7 @@ def exact_fib(problem, win, m, fa: np.ndarray, corners: dict[int, Fraction],
     its right-hand side where it is above it, until nothing changes (the values only go
     down and stay ≥ 0, so the loop ends; ``max_rounds`` caps it). Returns
     {state: {action: Fraction}} or None (no convergence, or the deadline passed).
+    ``per``: ``bounds._fib_plan`` of the winning states, when already built.
     """
     from .bounds import _fib_apply, _fib_plan, _winning_states
 
@@ -628,7 +639,8 @@ def exact_fib(problem, win, m, fa: np.ndarray, corners: dict[int, Fraction],
             row[a] = math.floor(y * sc) if math.isfinite(y) and y > 0 else 0
             F[a, s] = row[a] / sc
         A[s] = row
-    per = _fib_plan(problem, gset)
+    if per is None:  # (``bounds._fib`` passes the one its float iteration used)
+        per = _fib_plan(problem, gset)
     obs = problem.obs
     en: dict[int, tuple] = {}
     for s in range(problem.n_states):

@@ -61,7 +61,7 @@ def collect(L, link: Link) -> list:
     """The points of ``L`` added or raised since the last send to ``link``'s peer, as
     (z, row, idx, x[idx], v, hint), leaving out rows whose value is the one received from
     that peer. In ``hint`` a witness row j of ours is j, a row that came from the peer is
-    −1 − (the peer's row number)."""
+    −1 − (the peer's row number), and ``bounds.FIB_HINT`` (None) stays None."""
     out = []
     peer_of = link.peer_of
     for z, pr in L.pts.items():
@@ -110,6 +110,9 @@ def take(search, pts: list, link: Link) -> int:
         if h:
             got = {}
             for key, j in h.items():
+                if j is None:  # bounds.FIB_HINT: L_FIB won there (no row to translate)
+                    got[key] = j
+                    continue
                 j = -1 - j if j < 0 else (j if j < link.n0[key[1]]
                                           else link.mine_of.get((key[1], j)))
                 if j is not None:
