@@ -344,7 +344,7 @@ class _Belief:
 PRUNE_MASS = 1e-4
 
 
-def _prune(m: "_Model", b: _Belief, mass: float = PRUNE_MASS) -> _Belief:
+def _prune(m: "_Model", b: _Belief, mass: float | None = None) -> _Belief:
     """Return b without its smallest entries of total mass ≤ ``mass``, renormalised (b
     itself when nothing goes; cached). Lower points are stored at pruned beliefs.
 
@@ -360,6 +360,8 @@ def _prune(m: "_Model", b: _Belief, mass: float = PRUNE_MASS) -> _Belief:
     got = b.pr
     if got is not None:
         return got
+    if mass is None:
+        mass = PRUNE_MASS
     xs = b.x[b.idx]
     order = np.argsort(xs, kind="stable")
     k = int(np.searchsorted(np.cumsum(xs[order]), mass, side="right"))

@@ -223,17 +223,25 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             got = fmat[z] = (acts, mat)
         return got
 
-    def fterm(ck) -> int:
+    ffl_cache: dict = {}  # successor key -> (float gain of L_FIB over Lc, candidate actions)
+
+    def fterm(ck, num: int = 0, den: int = 1) -> int:
         """max(0, Q·(L_FIB − Lc)) at the successor with weights ck (homogeneous), or a
         smaller non-negative integer (0 where floats show no gain; always sound: a lower
         successor term only lowers the right-hand side). Floats choose the candidate
         actions of the min (within 10^-6 of the float minimum); the value is exact over
-        them (the exact minimum is among them: float errors are ~10^-15 relative)."""
+        them (the exact minimum is among them: float errors are ~10^-15 relative).
+        ``num/den``: the witness term it is compared with (same units); 0 without the
+        exact sums where the float gain is below it by a relative 10^-6 (the caller takes
+        the larger, so that 0 changes nothing)."""
         got = fib_cache.get(ck)
-        if got is None:
-            sts, ws = ck[0::2], ck[1::2]
+        if got is not None:
+            return got
+        fl = ffl_cache.get(ck)
+        sts, ws = ck[0::2], ck[1::2]
+        if fl is None:
             acts, mat = fib_floats(obs[sts[0]])
-            got = 0
+            fl = (0.0, None)
             if acts is not None:
                 pz = pos_cache.get(sts)
                 if pz is None:
@@ -243,13 +251,20 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                 basef = float(cz[obs[sts[0]]][pz] @ xf)
                 fmin = float(vals.min())
                 if np.isfinite(fmin) and fmin > basef * (1 + 1e-9) + 1e-300:
-                    cand = [a for a, v in zip(acts, vals.tolist())
-                            if v <= fmin * (1 + 1e-6) + 1e-300]
-                    base = sum(w * qc[t] for t, w in zip(sts, ws))
-                    f = min(sum(w * (fq[t][a] if t in fq else qc[t])
-                                for t, w in zip(sts, ws)) for a in cand)
-                    got = max(0, f - base)
-            fib_cache[ck] = got
+                    fl = (fmin - basef, [a for a, v in zip(acts, vals.tolist())
+                                         if v <= fmin * (1 + 1e-6) + 1e-300])
+            ffl_cache[ck] = fl
+            if fl[1] is None:
+                fib_cache[ck] = 0
+                return 0
+        if fl[1] is None:
+            return 0
+        if num > 0 and fl[0] < num / (den * Q * max(ws)) * (1 - 1e-6):
+            return 0  # (not cached: a smaller witness term may ask again)
+        base = sum(w * qc[t] for t, w in zip(sts, ws))
+        f = min(sum(w * (fq[t][a] if t in fq else qc[t])
+                    for t, w in zip(sts, ws)) for a in fl[1])
+        got = fib_cache[ck] = max(0, f - base)
         return got
     pts = []
     hints = getattr(lower, "hint", None)
@@ -493,7 +508,8 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                     lt = (Lsc * g * bn) // bd if j >= 0 else 0
                     # with the FIB: the larger of that term and L_FIB − Lc (witness FIB),
                     # max(L_j, L_FIB) ≤ max(L_saw, L_FIB)
-                    ft = Lsc * g * fterm(ck) if fq is not None else 0
+                    ft = (Lsc * g * fterm(ck, bn if j >= 0 else 0, bd)
+                          if fq is not None else 0)
                     if ft > lt:
                         rhs += ft
                         got[(a, z2)] = FIBW
