@@ -42,6 +42,11 @@ integers; witness ``SubSolution.FIB``), so (*) is checked with max(L_j, L_FIB) �
 max(L_saw, L_FIB) (``evidence.SubSolution``'s FIB argument; the α check itself is
 :func:`exact_fib`'s and the checker's ``subsolution-fib``).
 
+Before any successor belief, an action also passes on the FIB's own backup: with witness
+FIB at each successor, c(b, a) + Σ_z P(z)·max(Lc, L_FIB)(b^{a,z}) ≥ Σ_s b(s)·α_a(s) (the
+min over a' of a sum over s is ≥ the sum of the mins, then :func:`exact_fib`'s condition
+at each s), so v ≤ Σ_s b(s)·α_a(s) in integers suffices (noisy Hallway2: −15 % check time).
+
 Dropping a failing point can only lower the witness terms of points that used it, so
 those are checked again until a fixpoint (the surviving points pass with surviving
 witnesses only).
@@ -441,6 +446,35 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         return got
 
     ppos: dict = {}  # point -> positions of its states in its class
+    fvecs: dict = {}  # (class, action) -> [L·D·Q·α_a(s)] by position (None: some s unlisted)
+
+    def fib_vec(z, a):
+        k = (z, a)
+        if k not in fvecs:
+            out = []
+            for s in m.cls[z].tolist():
+                row = fq.get(s)
+                if row is None or a not in row:
+                    out.append(None)
+                else:
+                    out.append(Lsc * D * row[a])
+            fvecs[k] = None if all(v is None for v in out) else out
+        got = fvecs[k]
+        if got is not None and any(got[p] is None for p in ps_now[0]):
+            return None
+        return got
+
+    ps_now = [None]
+    nfib = [0]  # actions passed on the FIB backup alone
+    sobs: dict = {}  # (support, action) -> the non-target observations that can follow
+
+    def succ_obs(sts, a):
+        k = (sts, a)
+        got = sobs.get(k)
+        if got is None:
+            got = sobs[k] = sorted({zz for s in sts for t, _, zz in trans[s][a]
+                                    if t not in target})
+        return got
 
     def step(sts, a, key):
         k = (sts, a)
@@ -461,6 +495,7 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         ps = ppos.get(i)
         if ps is None:
             ps = ppos[i] = pos[list(sts)].tolist()
+        ps_now[0] = ps
         ws = key[1::2]
         for a in point_actions(problem, win, u):
             # the cost and corner terms first, straight from the point's weights:
@@ -472,6 +507,17 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             rhs = sum(map(mul, ws, [cv[p] for p in ps]))
             if rhs >= lhs:
                 continue
+            if fq is not None:
+                # the FIB's own backup: with witness FIB at every successor of a, the
+                # right-hand side is ≥ Σ_s w(s)·L·D·Q·α_a(s) (exact_fib's condition at each
+                # s, and the min over a' of a sum ≥ the sum of the mins), so a point whose
+                # value is below that passes for a without successor beliefs
+                fv = fib_vec(z, a)
+                if fv is not None and sum(map(mul, ws, [fv[p] for p in ps])) >= lhs:
+                    for zz in succ_obs(sts, a):
+                        mine[(a, zz)] = FIBW
+                    nfib[0] += 1
+                    continue
             _, live, _ = step(sts, a, key)
             gs = [(g * sum(ck[1::2]), g, ck) for g, ck in live]
             gs.sort(key=lambda r: -r[0])
@@ -597,7 +643,8 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                         if j == FIBW or alive[j]})
     sub = SubSolution(corners=dict(corners), points=points, witness=witness,
                       fib=dict(fib) if fib else None)
-    sub.stats = {"candidates": n, "kept": len(points), "rounds": rounds, "reused": reused}
+    sub.stats = {"candidates": n, "kept": len(points), "rounds": rounds, "reused": reused,
+                 "fib_actions": nfib[0]}
     try:
         lower._prep = prep
         lower._cvecs = cvs
