@@ -29,7 +29,7 @@ with u|z = g_z·w'_z the unnormalised successor. Rounding each last term down on
 lowers the right-hand side, so passing the integer check implies (*) exactly. No
 Fraction appears in the loop; floats only *choose* the witness: first the point whose
 float lift the search used for that successor when it computed v (``bounds._Lower.hint``,
-one exact λ), else (or when the check fails with those) the float-best λ·(v − Lc) over
+one exact λ; where the hint says L_FIB gave that value, the FIB term alone), else (or when the check fails with those) the float-best λ·(v − Lc) over
 the live points of the successor's class whose support lies inside the successor's
 (support bits; the others have λ = 0), top few evaluated exactly. The cost and corner
 terms of an action are summed from the point's own weights (Σ_s w(s)·[Q·D·C(s, a) +
@@ -41,6 +41,11 @@ the larger of its witness term and max(0, Q·(L_FIB − Lc)) (homogeneous, integ
 integers; witness ``SubSolution.FIB``), so (*) is checked with max(L_j, L_FIB) ≤
 max(L_saw, L_FIB) (``evidence.SubSolution``'s FIB argument; the α check itself is
 :func:`exact_fib`'s and the checker's ``subsolution-fib``).
+
+Before any successor belief, an action also passes on the FIB's own backup: with witness
+FIB at each successor, c(b, a) + Σ_z P(z)·max(Lc, L_FIB)(b^{a,z}) ≥ Σ_s b(s)·α_a(s) (the
+min over a' of a sum over s is ≥ the sum of the mins, then :func:`exact_fib`'s condition
+at each s), so v ≤ Σ_s b(s)·α_a(s) in integers suffices (noisy Hallway2: −15 % check time).
 
 Dropping a failing point can only lower the witness terms of points that used it, so
 those are checked again until a fixpoint (the surviving points pass with surviving
@@ -223,17 +228,25 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             got = fmat[z] = (acts, mat)
         return got
 
-    def fterm(ck) -> int:
+    ffl_cache: dict = {}  # successor key -> (float gain of L_FIB over Lc, candidate actions)
+
+    def fterm(ck, num: int = 0, den: int = 1) -> int:
         """max(0, Q·(L_FIB − Lc)) at the successor with weights ck (homogeneous), or a
         smaller non-negative integer (0 where floats show no gain; always sound: a lower
         successor term only lowers the right-hand side). Floats choose the candidate
         actions of the min (within 10^-6 of the float minimum); the value is exact over
-        them (the exact minimum is among them: float errors are ~10^-15 relative)."""
+        them (the exact minimum is among them: float errors are ~10^-15 relative).
+        ``num/den``: the witness term it is compared with (same units); 0 without the
+        exact sums where the float gain is below it by a relative 10^-6 (the caller takes
+        the larger, so that 0 changes nothing)."""
         got = fib_cache.get(ck)
-        if got is None:
-            sts, ws = ck[0::2], ck[1::2]
+        if got is not None:
+            return got
+        fl = ffl_cache.get(ck)
+        sts, ws = ck[0::2], ck[1::2]
+        if fl is None:
             acts, mat = fib_floats(obs[sts[0]])
-            got = 0
+            fl = (0.0, None)
             if acts is not None:
                 pz = pos_cache.get(sts)
                 if pz is None:
@@ -243,13 +256,20 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                 basef = float(cz[obs[sts[0]]][pz] @ xf)
                 fmin = float(vals.min())
                 if np.isfinite(fmin) and fmin > basef * (1 + 1e-9) + 1e-300:
-                    cand = [a for a, v in zip(acts, vals.tolist())
-                            if v <= fmin * (1 + 1e-6) + 1e-300]
-                    base = sum(w * qc[t] for t, w in zip(sts, ws))
-                    f = min(sum(w * (fq[t][a] if t in fq else qc[t])
-                                for t, w in zip(sts, ws)) for a in cand)
-                    got = max(0, f - base)
-            fib_cache[ck] = got
+                    fl = (fmin - basef, [a for a, v in zip(acts, vals.tolist())
+                                         if v <= fmin * (1 + 1e-6) + 1e-300])
+            ffl_cache[ck] = fl
+            if fl[1] is None:
+                fib_cache[ck] = 0
+                return 0
+        if fl[1] is None:
+            return 0
+        if num > 0 and fl[0] < num / (den * Q * max(ws)) * (1 - 1e-6):
+            return 0  # (not cached: a smaller witness term may ask again)
+        base = sum(w * qc[t] for t, w in zip(sts, ws))
+        f = min(sum(w * (fq[t][a] if t in fq else qc[t])
+                    for t, w in zip(sts, ws)) for a in fl[1])
+        got = fib_cache[ck] = max(0, f - base)
         return got
     pts = []
     hints = getattr(lower, "hint", None)
@@ -426,6 +446,35 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         return got
 
     ppos: dict = {}  # point -> positions of its states in its class
+    fvecs: dict = {}  # (class, action) -> [L·D·Q·α_a(s)] by position (None: some s unlisted)
+
+    def fib_vec(z, a):
+        k = (z, a)
+        if k not in fvecs:
+            out = []
+            for s in m.cls[z].tolist():
+                row = fq.get(s)
+                if row is None or a not in row:
+                    out.append(None)
+                else:
+                    out.append(Lsc * D * row[a])
+            fvecs[k] = None if all(v is None for v in out) else out
+        got = fvecs[k]
+        if got is not None and any(got[p] is None for p in ps_now[0]):
+            return None
+        return got
+
+    ps_now = [None]
+    nfib = [0]  # actions passed on the FIB backup alone
+    sobs: dict = {}  # (support, action) -> the non-target observations that can follow
+
+    def succ_obs(sts, a):
+        k = (sts, a)
+        got = sobs.get(k)
+        if got is None:
+            got = sobs[k] = sorted({zz for s in sts for t, _, zz in trans[s][a]
+                                    if t not in target})
+        return got
 
     def step(sts, a, key):
         k = (sts, a)
@@ -446,6 +495,7 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
         ps = ppos.get(i)
         if ps is None:
             ps = ppos[i] = pos[list(sts)].tolist()
+        ps_now[0] = ps
         ws = key[1::2]
         for a in point_actions(problem, win, u):
             # the cost and corner terms first, straight from the point's weights:
@@ -457,6 +507,17 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
             rhs = sum(map(mul, ws, [cv[p] for p in ps]))
             if rhs >= lhs:
                 continue
+            if fq is not None:
+                # the FIB's own backup: with witness FIB at every successor of a, the
+                # right-hand side is ≥ Σ_s w(s)·L·D·Q·α_a(s) (exact_fib's condition at each
+                # s, and the min over a' of a sum ≥ the sum of the mins), so a point whose
+                # value is below that passes for a without successor beliefs
+                fv = fib_vec(z, a)
+                if fv is not None and sum(map(mul, ws, [fv[p] for p in ps])) >= lhs:
+                    for zz in succ_obs(sts, a):
+                        mine[(a, zz)] = FIBW
+                    nfib[0] += 1
+                    continue
             _, live, _ = step(sts, a, key)
             gs = [(g * sum(ck[1::2]), g, ck) for g, ck in live]
             gs.sort(key=lambda r: -r[0])
@@ -470,10 +531,20 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                     z2 = obs[ck[0]]
                     w = None
                     if tries:
-                        j = hi.get((a, z2))
-                        if j is not None:
+                        j = hi.get((a, z2), -1)
+                        if j is None:  # bounds.FIB_HINT: L_FIB gave the search's value
+                            ft = Lsc * g * fterm(ck) if fq is not None else 0
+                            if ft > 0:
+                                rhs += ft
+                                got[(a, z2)] = FIBW
+                                if rhs >= lhs:
+                                    ok = True
+                                    break
+                                continue
+                            j = -1
+                        if j >= 0:
                             j = of_row.get((z2, j))
-                        if j is not None and alive[j]:
+                        if j is not None and j >= 0 and alive[j]:
                             lf = lift(j, dict(zip(ck[0::2], ck[1::2])))
                             if lf is not None:
                                 w = (j, *lf)
@@ -483,7 +554,8 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                     lt = (Lsc * g * bn) // bd if j >= 0 else 0
                     # with the FIB: the larger of that term and L_FIB − Lc (witness FIB),
                     # max(L_j, L_FIB) ≤ max(L_saw, L_FIB)
-                    ft = Lsc * g * fterm(ck) if fq is not None else 0
+                    ft = (Lsc * g * fterm(ck, bn if j >= 0 else 0, bd)
+                          if fq is not None else 0)
                     if ft > lt:
                         rhs += ft
                         got[(a, z2)] = FIBW
@@ -571,7 +643,8 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
                         if j == FIBW or alive[j]})
     sub = SubSolution(corners=dict(corners), points=points, witness=witness,
                       fib=dict(fib) if fib else None)
-    sub.stats = {"candidates": n, "kept": len(points), "rounds": rounds, "reused": reused}
+    sub.stats = {"candidates": n, "kept": len(points), "rounds": rounds, "reused": reused,
+                 "fib_actions": nfib[0]}
     try:
         lower._prep = prep
         lower._cvecs = cvs
@@ -583,7 +656,7 @@ def certify_lower(problem, win, m, corners: dict[int, Fraction], lower,
 
 
 def exact_fib(problem, win, m, fa: np.ndarray, corners: dict[int, Fraction],
-              max_rounds: int = 200, deadline: float | None = None):
+              max_rounds: int = 200, deadline: float | None = None, per: list | None = None):
     """Round the float FIB α-vectors (``bounds._float_fib``: actions x states) down to the
     2^-30 grid and repair them in integers until, at every non-target state s of a winning
     support and every action a enabled in s,
@@ -596,6 +669,7 @@ def exact_fib(problem, win, m, fa: np.ndarray, corners: dict[int, Fraction],
     its right-hand side where it is above it, until nothing changes (the values only go
     down and stay ≥ 0, so the loop ends; ``max_rounds`` caps it). Returns
     {state: {action: Fraction}} or None (no convergence, or the deadline passed).
+    ``per``: ``bounds._fib_plan`` of the winning states, when already built.
     """
     from .bounds import _fib_apply, _fib_plan, _winning_states
 
@@ -628,7 +702,8 @@ def exact_fib(problem, win, m, fa: np.ndarray, corners: dict[int, Fraction],
             row[a] = math.floor(y * sc) if math.isfinite(y) and y > 0 else 0
             F[a, s] = row[a] / sc
         A[s] = row
-    per = _fib_plan(problem, gset)
+    if per is None:  # (``bounds._fib`` passes the one its float iteration used)
+        per = _fib_plan(problem, gset)
     obs = problem.obs
     en: dict[int, tuple] = {}
     for s in range(problem.n_states):
