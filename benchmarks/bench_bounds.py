@@ -135,16 +135,15 @@ Gap = (upper − lower)/lower. Wall time excludes parsing; CPU includes it. Jobs
 processes of the search (`--jobs`; CPU then sums all of them)."""
 
 
-NOTES = """Notes (2026-12-14; each row one run). The long rows were re-run in session 7 at
-52c480e (fast informed bound under the lower bound, faster anchor rounds), one at a time on
-an otherwise idle machine (load average 1.0–1.9), with `--jobs 2` (one worker process
-searching lower points, both cores busy) except RockSample[7,8] (jobs 1); the short rows
-and RockSample[4,4] at 28d075e with jobs 1.
+NOTES = """Notes (2026-12-14; each row one run). The long rows were re-run in session 8 at
+76b3931 (DAG points, faster upper and lower checks), one at a time on an otherwise idle
+machine (load average 0.4–1.4 at the start of each row), with `--jobs 2` (one worker process
+searching lower points, both cores busy) except RockSample[7,8] (jobs 1); RockSample[4,4]
+at 52c480e and the short rows at 28d075e with jobs 1, except F(3) (session 8, 2ad4ecc).
 - Fig. 3, the cheese maze and F(3) have a finite reachable belief MDP: the paper's exact
   closure gives the values, which pass the sub-solution check, so lower = upper exactly
-  (F(3): 3·2^30 − 2). F(3)'s time is almost all in `iteration.solve_closed`'s float value
-  iteration that seeds its policy iteration (values near 3·10^9 converge slowly), not in
-  the bounds code.
+  (F(3): 3·2^30 − 2, now 0.4 s CPU: the float value iteration that seeds the exact policy
+  iteration stops once its greedy policy is stable; it used to run 600 000 sweeps, 15 s).
 - Grid 4×3 (unit): certified gap 0.28 % in 5.3 s CPU (ε = 2 %; the search stops once the
   gap is below ε/2, so it goes on past 2 %). The paper's Algorithm 1 stalls at [3.26, 9.22]
   after 40 s; Storm: lower 3.80, no upper bound.
@@ -157,27 +156,28 @@ and RockSample[4,4] at 28d075e with jobs 1.
   initial step). Upper bounds: the belief-anchor controller (`bottom.anchor_controller`,
   anchors from simulated plays from the roots, most-likely-state actions, nearest-anchor
   transitions, improvement rounds that go on while a round gains ≥ 1 %), then the search's
-  nodes, certified on their product chain. Hallway meets 10 % at 125 s (9.32 %, [14.34,
-  15.68]; session 6: 9.97 % at 535 s). Hallway2 is at 57 % ([19.80, 31.07]; session 6: 62 %,
-  [19.24, 31.24]): its upper bound is the weak side (a simulated one-step-lookahead policy
-  averages 27.5 ± 1.1, so optCost ≤ about 27.5; the anchor rounds settle at 31.40 with
-  60 000 anchor pairs, 29.63 with 120 000, which is off by default: each round takes twice
-  as long and a loaded 300 s run ended worse); the upper check of the grown controller
-  (10–36 s per check at 3 000–7 500 nodes) is now its bottleneck.
-- RockSample: [4,4] meets 10 % in seconds; [5,5] meets it at 580 s (9.91 %, [17.408,
-  19.134]; session 6: 9.9997 % at 569 s). On [5,5] the upper bound (19.13) stops moving
-  after about 30 s while the lower bound keeps rising. [5,7]: 19.9 % ([18.08, 21.67];
-  session 6: 20.6 %). A 54-minute run of [5,7] (session 6, before FIB) reached only
+  nodes, certified on their product chain. Hallway meets 10 % at 132 s (9.04 %, [14.38,
+  15.68]; session 7: 9.32 % at 125 s). Hallway2 is at 55 % ([19.96, 31.03]; session 7: 57 %,
+  [19.80, 31.07]): its upper bound is the weak side (a simulated one-step-lookahead policy
+  averages 27.5 ± 1.1, so optCost ≤ about 27.5; the float search gains little after the
+  anchor rounds, 31.4 → 31.0 in 600 s; 120 000 anchor pairs, `ANCHOR_LONG`, gave upper 30.75
+  against 30.99 and lower 18.98 against 19.18 at 600 s: off). The upper check re-uses the
+  chain rows of unchanged nodes (`bottom.PairCache`): ~1.7× faster, 13 s at 6 000 nodes.
+- RockSample: [4,4] meets 10 % in seconds; [5,5] meets it at 566 s (9.26 %, [17.512,
+  19.134]; session 7: 9.91 % at 580 s). On [5,5] the upper bound (19.13) stops moving
+  after about 30 s while the lower bound keeps rising. [5,7]: 18.8 % ([18.13, 21.53];
+  session 7: 19.9 %). A 54-minute run of [5,7] (session 6, before FIB) reached only
   [17.78, 21.46] in floats: the lower bound grows about 0.2 per doubling of search there,
-  so more time or constant factors will not reach 10 %. [7,8]: 27.3 % with jobs 1 ([23.90,
-  30.43]; session 6: 31.3 %); jobs 2 cost its upper bound 2 in sessions 5 and 6 (the main
-  process spends its time exchanging and checking the worker's points), so the row is the
-  jobs-1 one.
+  and the faster lower checks of session 8 (cold check of 13 871 points 19.9 → 12.6 s CPU)
+  did not move it beyond noise; a sawtooth point helps only beliefs whose seven rock
+  marginals nearly match its own. [7,8]: 27.4 % with jobs 1 ([23.99, 30.57]; session 7:
+  27.3 %); jobs 2 cost its upper bound 2 in sessions 5 and 6, so the row is the jobs-1 one
+  (at 120 s in session 8 jobs 2 was not worse).
   Session 5's CLI run of [5,5] with `--cert` gave [17.3962, 19.1336]; its 131 MB certificate
   checked VERIFIED in 100 s with 8.1 GB of memory, before the checker kept its caches per
   point and support (4× less memory on the 12 and 25 MB certificates measured since).
 - The long rows' certificates are written and checked in the `check-rows` section (at 50 s;
-  measured in session 6, before FIB).
+  session 6, re-checked with the FIB block in session 7).
 - CPU s includes parsing; wall s does not."""
 
 
