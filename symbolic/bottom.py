@@ -658,6 +658,44 @@ class _Stepper:
                 cat(out_qf, np.float64))
 
 
+def _search_pairs(step, frontier: np.ndarray, n: int, deadline, fresh,
+                  out: list | None = None) -> bool:
+    """Breadth-first search of the product pairs (key node·n + state) from ``frontier``
+    (already marked visited); ``fresh(cand)`` returns the candidates not visited yet and
+    marks them (:func:`_fresh_mask`, :func:`_fresh_set`); each new layer is appended to
+    ``out``. False when ``step`` finds a bad pair (the caller gives up)."""
+    while len(frontier):
+        if deadline is not None and time.monotonic() > deadline:
+            raise Timeout
+        got = step(frontier, False)
+        if got is None:
+            return False
+        _, t, nd2, _, _ = got
+        frontier = fresh(np.unique(nd2 * n + t))
+        if out is not None:
+            out.append(frontier)
+    return True
+
+
+def _fresh_mask(mask: np.ndarray):
+    """Visited pairs as a flat boolean mask over node·n + state."""
+    def fresh(cand):
+        new = cand[~mask[cand]]
+        mask[new] = True
+        return new
+    return fresh
+
+
+def _fresh_set(seen: set):
+    """Visited pairs as a set of keys (when the flat mask would be too large)."""
+    def fresh(cand):
+        new = cand[np.fromiter((k not in seen for k in cand.tolist()), dtype=bool,
+                               count=len(cand))]
+        seen.update(new.tolist())
+        return new
+    return fresh
+
+
 def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None,
               qint: bool = False):
     """Reachable (node, state) pairs of the product chain and its rows (arrays).
@@ -680,23 +718,9 @@ def fsc_pairs(kit: Kit, nodes: list, init_pairs: list, deadline: float | None,
         mask[start] = True
     else:
         seen = set(start.tolist())
-    frontier = start
-    while len(frontier):
-        if deadline is not None and time.monotonic() > deadline:
-            raise Timeout
-        got = step(frontier, False)
-        if got is None:
-            return None
-        _, t, nd2, _, _ = got
-        cand = np.unique(nd2 * n + t)
-        if dense:
-            frontier = cand[~mask[cand]]
-            mask[frontier] = True
-        else:
-            fresh = np.fromiter((k not in seen for k in cand.tolist()), dtype=bool,
-                                count=len(cand))
-            frontier = cand[fresh]
-            seen.update(frontier.tolist())
+    if not _search_pairs(step, start, n, deadline,
+                         _fresh_mask(mask) if dense else _fresh_set(seen)):
+        return None
     keys = np.nonzero(mask)[0].astype(np.int64) if dense else np.array(sorted(seen),
                                                                        dtype=np.int64)
     got = step(keys)
@@ -811,17 +835,8 @@ def _pairs_from_cache(kit: Kit, nodes: list, sig: list, node_act, start, deadlin
     exp = [frontier]
     # expansion of the new and re-pointed pairs (fsc_pairs' search, kept pairs marked)
     step = _Stepper(kit, nodes, node_act, True)
-    while len(frontier):
-        if deadline is not None and time.monotonic() > deadline:
-            raise Timeout
-        got = step(frontier, False)
-        if got is None:
-            return None
-        _, t, nd2, _, _ = got
-        cand = np.unique(nd2 * n + t)
-        frontier = cand[~mask[cand]]
-        mask[frontier] = True
-        exp.append(frontier)
+    if not _search_pairs(step, frontier, n, deadline, _fresh_mask(mask), exp):
+        return None
     ekeys = np.sort(np.concatenate(exp))
     got = step(ekeys, True) if len(ekeys) else None
     if len(ekeys) and got is None:

@@ -73,7 +73,12 @@ gets the deadline itself, so the solve returns within about a second of the limi
 When the reachable belief MDP under Allow is finite (cheese maze, F(n)), the paper's exact
 closure (``iteration.solve_closed``) gives the optimal values; they become the candidate
 sub-solution and the stationary policy the controller: lower = upper exactly once both
-pass the checks.
+pass the checks. When it is not finite, the values of that short Algorithm 1 run (the
+optimal k-step costs B^j(0) at every expanded belief) become sub-solution points with
+their successors as witnesses (``_from_dag``, checked exactly), so the lower bound is
+never below T_k and the run stops at once where Algorithm 1 is exact (α_k = 0); the
+upper bound takes the exact value of σ*_k when it is better (its evidence: the DAG and
+the σ_allow chain).
 
 Soundness of the evidence: ``evidence.py`` (FSC and SubSolution docstrings).
 """

@@ -171,3 +171,21 @@ def test_repointed_nodes_are_caught():
     assert got4 == BT.certify_fsc(loop, lm, grown, alpha + [alpha[1]], {z0: 0})
     assert set(got4) == {(0, 0), (3, 0)}
     assert cache.stats["incremental"] >= 4
+
+
+def test_pair_search_with_a_set_of_keys_matches_the_flat_mask(monkeypatch):
+    """fsc_pairs keeps visited pairs in a set when the flat mask would be too large
+    (``_DENSE``, e.g. RockSample[7,8]); both give the same chain."""
+    problem = grid()
+    win = _win(problem)
+    m, up, init, _ = _controller(problem, win)
+    kit = BT.kit_of(m)
+    nodes = [(z, a, dict(nx)) for z, a, nx in up.nodes]
+    ip = _init_pairs(problem, init)
+    dense = BT.fsc_pairs(kit, nodes, ip, None, qint=True)
+    monkeypatch.setattr(BT, "_DENSE", 0)
+    sparse = BT.fsc_pairs(kit, nodes, ip, None, qint=True)
+    assert dense is not None and sparse is not None
+    assert np.array_equal(dense[0], sparse[0]) and len(dense[0]) > 10
+    assert _rows(dense[0], dense[1], dense[2], dense[3]) == \
+        _rows(sparse[0], sparse[1], sparse[2], sparse[3])
