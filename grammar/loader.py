@@ -40,11 +40,11 @@ def load_model(path: str | Path, constants: dict[str, str] | str | None = None,
     if isinstance(constants, str) or constants is None:
         constants = parse_constants(constants)
     with gc_paused():
-        return _load(Path(path), constants, options)
+        return _load(path, constants, options)
 
 
-def _load(p: Path, constants: dict, options: dict) -> ExplicitPOMDP:
-    path = p
+def _load(path: str | Path, constants: dict, options: dict) -> ExplicitPOMDP:
+    p = Path(path)
     if not p.exists():
         raise ModelError("no such file", str(path))
     name = p.name.lower()

@@ -11,11 +11,12 @@ limit stopped it first (exit 3; JSON ``"certified": false``). ``-v`` adds, for p
 the table of k, T_k, α_k, the paper's bound T_k + α_k·U_allow and the exact value of
 σ*_k, for bounds the table of the certified steps and the size of the evidence.
 Progress goes to stderr (one line per k or per second; ``--quiet`` silences it).
-``--json`` prints one JSON object (DESIGN §8: ``lower``, ``upper`` exact as ``"p/q"``/``"n"``/``"inf"``, the floats
-``lower_float``/``upper_float`` (the string ``"inf"`` when infinite: strict JSON),
-``almost_sure``, ``certified``, ``epsilon``, ``mode``, ``iterations``, ``seconds``,
-``states``, ``observations``, ``supports``, ``winning_supports``, ``upper_paper``,
-``history``…); with ``--props`` it prints ``{"results": [one object per property]}``.
+``--json`` prints one JSON object (DESIGN §8: ``lower``, ``upper`` exact as
+``"p/q"``/``"n"``/``"inf"``, the floats ``lower_float``/``upper_float`` (the string
+``"inf"`` when infinite: strict JSON), ``almost_sure``, ``certified``, ``epsilon``,
+``mode``, ``iterations``, ``seconds``, ``states``, ``observations``, ``supports``,
+``winning_supports``, ``upper_paper``, ``history``…); with ``--props`` it prints
+``{"results": [one object per property]}``.
 A ``Pmax`` property is answered as a probability: ``Pmax=? [F "goal"] = 1`` or ``< 1``,
 ``Pmax>=1 [F "goal"]: true`` or ``false`` (whether the initial belief support is winning;
 the JSON adds ``"answer"``: ``"1"``/``"<1"`` or true/false, null when a limit stopped
