@@ -29,8 +29,9 @@ with u|z = g_z·w'_z the unnormalised successor. Rounding each last term down on
 lowers the right-hand side, so passing the integer check implies (*) exactly. No
 Fraction appears in the loop; floats only *choose* the witness: first the point whose
 float lift the search used for that successor when it computed v (``bounds._Lower.hint``,
-one exact λ; where the hint says L_FIB gave that value, the FIB term alone), else (or when the check fails with those) the float-best λ·(v − Lc) over
-the live points of the successor's class whose support lies inside the successor's
+one exact λ; where the hint says L_FIB gave that value, the FIB term alone), else (or
+when the check fails with those) the float-best λ·(v − Lc) over the live points of the
+successor's class whose support lies inside the successor's
 (support bits; the others have λ = 0), top few evaluated exactly. The cost and corner
 terms of an action are summed from the point's own weights (Σ_s w(s)·[Q·D·C(s, a) +
 L·Σ_{t ∉ T} P(s, a, t)·Qcorner(t)], the same integer as over the successors), so an
