@@ -2276,9 +2276,7 @@ def _check_points(problem, dag, val: dict, tot: dict, corners) -> dict:
         return Fraction(sum(x * corners.get(s, 0) for s, x in zip(key[0::2], key[1::2])),
                         sum(key[1::2]))
 
-    base = {}
-    for i in list(val):
-        base[i] = lc(i)
+    base = {i: lc(i) for i in val}  # Lc of every belief met (leaves added as they come)
     keep = {i: v for i, v in val.items() if v > base[i]}
     changed = True
     while changed:
@@ -2290,7 +2288,9 @@ def _check_points(problem, dag, val: dict, tot: dict, corners) -> dict:
                 for g, j in live:
                     vj = keep.get(j)
                     if vj is None:
-                        vj = base[j] if j in base else lc(j)
+                        vj = base.get(j)
+                    if vj is None:  # a leaf (depth k): first met here
+                        vj = base[j] = lc(j)
                     rhs += Fraction(g * sum(dag.nodes[j][1::2]), D * w) * vj
                 if rhs < v:
                     del keep[i]
