@@ -292,6 +292,14 @@ class Compiler:
         except (SyntaxError, RecursionError, MemoryError):
             raise self.error("expression too deeply nested to evaluate", e) from None
 
+    def reads(self, e: ast.Expr) -> tuple[int, ...] | None:
+        """The positions of the variables ``e`` reads (formulas expanded), sorted; None
+        when it reads the state index ``s`` (then its value is not a function of them)."""
+        text = self.code(e)
+        if re.search(r"\bs\b", text):
+            return None
+        return tuple(sorted({int(i) for i in re.findall(r"\bv\[(\d+)\]", text)}))
+
     def memo_function(self, e: ast.Expr, limit: int = 1 << 16) -> Callable:
         """:meth:`function`, remembering results by the values of the variables ``e``
         reads (``v[i]`` is the only way generated code reads the state), for expressions
@@ -299,20 +307,11 @@ class Compiler:
         on two or three variables and costs tens of Fraction operations per state. At most
         ``limit`` results are kept (then it just computes); errors are not remembered."""
         f = self.function(e)
-        text = self.code(e)
-        idx = tuple(sorted({int(i) for i in re.findall(r"\bv\[(\d+)\]", text)}))
-        if not idx or re.search(r"\bs\b", text):  # constant, or reads the state index
+        idx = self.reads(e)
+        if not idx:  # constant, or reads the state index
             return f
         memo: dict = {}
-
-        if len(idx) == 1:
-            (i,) = idx
-
-            def key(v):
-                return v[i]
-        else:
-            def key(v):
-                return tuple(v[i] for i in idx)
+        key = state_key(idx)
 
         def g(v, s=-1):
             k = key(v)
@@ -334,6 +333,14 @@ class Compiler:
             raise self.error("a constant expression may not use variables", e) from None
         except TypeError as err:
             raise self.error(f"type error: {err}", e) from None
+
+
+def state_key(idx: tuple[int, ...]) -> Callable:
+    """``v -> the values of v at positions idx`` (hashable; the bare value for one)."""
+    if len(idx) == 1:
+        (i,) = idx
+        return lambda v: v[i]
+    return lambda v: tuple(v[i] for i in idx)
 
 
 def states_where(model, expr) -> frozenset[int]:

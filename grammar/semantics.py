@@ -43,6 +43,12 @@ The language semantics, decided here and checked with a positioned :class:`Model
 * Reward structures: state items ``g : e;`` and transition items ``[a] g : e;``
   (``[] g : e;`` rewards unlabelled choices); several matching items add up. Values
   are exact; negative values are rejected later, by ``make_problem``.
+
+Speed: a module's enabled commands, a command's distribution and a synchronised product
+are remembered by the values of the variables they read (``MEMO_LIMIT``): PRISM modules
+read few variables, so large models have far fewer local situations than states (PAYNT's
+rocks-4-20 and rocks-16, crypt6: 2–3× faster). Errors are never remembered, so the first
+failing state and its message are those of the plain computation.
 """
 
 from __future__ import annotations
@@ -56,11 +62,28 @@ from fractions import Fraction
 from . import ast
 from .errors import ModelError
 from .explicit import ExplicitPOMDP, RewardStructure, Variable, gc_paused
-from .expressions import Compiler, EvalError, show_value
+from .expressions import Compiler, EvalError, show_value, state_key
 from .parser import parse_model, parse_model_file, source_context
 
 MAX_INIT_COMBINATIONS = 1_000_000
 _ZERO, _ONE = Fraction(0), Fraction(1)
+_NOKEY = object()
+# Per module (enabled commands), command (distribution) and synchronised product: at most
+# this many results are remembered by the values of the variables they read (then the
+# builder just computes). PRISM modules read few variables each, so a model of 10^5
+# states has far fewer distinct local situations than states.
+MEMO_LIMIT = 1 << 16
+
+
+def _union(exprs, cc: Compiler) -> tuple[int, ...] | None:
+    """The variables (positions) any of ``exprs`` reads; None if one reads the state index."""
+    out: set[int] = set()
+    for e in exprs:
+        r = cc.reads(e)
+        if r is None:
+            return None
+        out.update(r)
+    return tuple(sorted(out))
 
 
 def build_file(path, constants: dict[str, str] | None = None, normalize: bool = False,
@@ -367,8 +390,13 @@ class _Builder:
         self.cc = cc
         for f in self.m.of(ast.Formula):  # report unknown names in unused formulas too
             cc.code(ast.Ident(f.name, line=f.line, column=f.column))
-        self.mod_cmds = []  # per module: list of (cmd, guard_fn, branches)
+        # per module: list of (cmd, guard_fn, branches, key of its distribution or None,
+        # memo of command_dist)
+        self.mod_cmds = []
         self.mod_index = []  # per module: None or (variable index, {value: cmds}, other cmds)
+        # per module: None or (key, memo): its enabled commands by the values its guards read
+        self.mod_keys = []
+        self.sync_memo: dict = {}  # (action, (command, key) of each part) -> product
         self.alphabets = []
         for mod in mods:
             cmds = []
@@ -392,11 +420,16 @@ class _Builder:
                         seen.add(a.var)
                         assigns.append((self.var_index[a.var], cc.function(a.expr), a))
                     branches.append((pf, tuple(assigns), u))
-                cmds.append((c, cc.function(c.guard), tuple(branches)))
+                reads = _union([u.prob for u in c.updates if u.prob is not None]
+                               + [a.expr for u in c.updates for a in u.assigns], cc)
+                cmds.append((c, cc.function(c.guard), tuple(branches),
+                             None if reads is None else state_key(reads), {}))
                 if c.action:
                     alpha.add(c.action)
             self.mod_cmds.append(cmds)
             self.mod_index.append(self._guard_index(cmds))
+            reads = _union([c.guard for c in mod.commands], cc)
+            self.mod_keys.append(None if reads is None else (state_key(reads), {}))
             self.alphabets.append(alpha)
 
     def _eval(self, f, v, node, what: str):
@@ -407,8 +440,27 @@ class _Builder:
         except TypeError as e:
             raise self.err(f"type error in {what}{self._in(v)}: {e}", node, label="type") from None
 
-    def command_dist(self, cmd, branches, v) -> list[tuple[Fraction, tuple]]:
-        """Return [(p, ((idx, value), ...)), ...] for one enabled command in state v."""
+    def command_dist(self, c, v, k=_NOKEY) -> list[tuple[Fraction, tuple]]:
+        """Return [(p, ((idx, value), ...)), ...] for one enabled command c (an entry of
+        ``mod_cmds``) in state v, remembered by ``k`` = the values of the variables its
+        probabilities and updates read (``c[3](v)``; at most MEMO_LIMIT per command). A
+        normalised distribution counts once per state either way; errors are not kept."""
+        if c[3] is None:
+            return self._dist(c[0], c[2], v)
+        if k is _NOKEY:
+            k = c[3](v)
+        got = c[4].get(k)
+        if got is None:
+            n = self._normalized
+            d = self._dist(c[0], c[2], v)
+            if len(c[4]) < MEMO_LIMIT:
+                c[4][k] = (d, self._normalized - n)
+            return d
+        if got[1]:
+            self._normalized += got[1]
+        return got[0]
+
+    def _dist(self, cmd, branches, v) -> list[tuple[Fraction, tuple]]:
         out = []
         total = _ZERO
         for pf, assigns, u in branches:
@@ -527,8 +579,7 @@ class _Builder:
                                "distribution per action: give them different action labels",
                                c2[0], label="nondeterminism")
             if unl:
-                c = unl[0][1]
-                trans[""] = self.command_dist(c[0], c[2], v)
+                trans[""] = self.command_dist(unl[0][1], v)
             for a in all_actions:
                 parts = []
                 for mi in users[a]:
@@ -545,9 +596,22 @@ class _Builder:
                     parts.append(lst[0])
                 if parts is None:
                     continue
+                if len(parts) == 1:
+                    trans[a] = self.command_dist(parts[0], v)
+                    continue
+                mk = None
+                if all(c[3] is not None for c in parts):
+                    ks = tuple(c[3](v) for c in parts)
+                    mk = (a, tuple(map(id, parts)), ks)
+                    got = self.sync_memo.get(mk)
+                    if got is not None:
+                        trans[a] = got[0]
+                        self._normalized += got[1]
+                        continue
+                n_norm = self._normalized
                 dist = None
-                for c in parts:
-                    d = self.command_dist(c[0], c[2], v)
+                for i, c in enumerate(parts):
+                    d = self.command_dist(c, v) if mk is None else self.command_dist(c, v, ks[i])
                     if dist is None:
                         dist = d
                         continue
@@ -565,6 +629,8 @@ class _Builder:
                             new.append((p, u1 + u2))
                     dist = new
                 trans[a] = dist
+                if mk is not None and len(self.sync_memo) < MEMO_LIMIT:
+                    self.sync_memo[mk] = (dist, self._normalized - n_norm)
             if not trans:
                 deadlocks.append(s)
                 choices.append({"": {s: Fraction(1)}})
@@ -693,8 +759,16 @@ class _Builder:
         return best, full, [cmds[i] for i in others]
 
     def enabled_commands(self, v) -> list[dict[str, list]]:
+        """Per module, {action: [enabled commands]} in state v (shared: do not change),
+        remembered by the values of the variables the module's guards read."""
         out = []
-        for cmds, index in zip(self.mod_cmds, self.mod_index):
+        for cmds, index, mk in zip(self.mod_cmds, self.mod_index, self.mod_keys):
+            if mk is not None:
+                k = mk[0](v)
+                groups = mk[1].get(k)
+                if groups is not None:
+                    out.append(groups)
+                    continue
             if index is not None:
                 var, full, others = index
                 cmds = full.get(v[var], others)
@@ -707,6 +781,8 @@ class _Builder:
                     raise self.err(f"the guard is not boolean (value {show_value(g)}) in state "
                                    f"({self._name(v)})", c[0].guard, label="type")
             out.append(groups)
+            if mk is not None and len(mk[1]) < MEMO_LIMIT:
+                mk[1][k] = groups
         return out
 
     # -------------------------------------------------------------- observations

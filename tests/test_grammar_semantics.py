@@ -426,3 +426,64 @@ def test_memoised_probabilities_build_the_same_model(monkeypatch):
     with pytest.raises(ModelError) as e_memo:
         build_text(bad)
     assert str(e_memo.value) == str(e_plain.value) and "division by zero" in str(e_memo.value)
+
+
+SYNC_MODEL = """
+mdp
+formula near = (x - y <= 1) & (y - x <= 1);
+module walker
+  x : [0..5] init 0;
+  [go] x < 5 -> 1/3 : (x'=x+1) + 2/3 : (x'=x);
+  [go] x = 5 -> (x'=0);
+  [look] near -> 1/(x + 2) : (x'=max(0, x-1)) + 1 - 1/(x + 2) : true;
+endmodule
+module chaser
+  y : [0..5] init 2;
+  t : bool init false;
+  [go] y < x -> 1/2 : (y'=y+1) + 1/2 : (t'=!t);
+  [go] y >= x -> 0.45 : (y'=max(0, y-1)) + 0.45 : (t'=!t) + 0.1 : true;
+  [look] true -> (t'=near);
+  [] t & x = 5 -> (t'=false);
+endmodule
+"""
+
+
+def test_memoised_local_steps_build_the_same_model(monkeypatch):
+    """The per-module (enabled commands), per-command (distribution) and synchronised
+    product memos build exactly what the builder computes without them, count the
+    normalised distributions the same way (once per state), and fail at the same state
+    with the same message."""
+    from surecost.grammar import semantics
+
+    def both(text, **kw):
+        monkeypatch.setattr(semantics, "MEMO_LIMIT", 1 << 16)
+        try:
+            memo = build(text, **kw)
+        except ModelError as e:
+            memo = str(e)
+        monkeypatch.setattr(semantics, "MEMO_LIMIT", 0)
+        try:
+            plain = build(text, **kw)
+        except ModelError as e:
+            plain = str(e)
+        return memo, plain
+
+    memo, plain = both(SYNC_MODEL, normalize=True)
+    assert memo.n_states == plain.n_states > 30
+    assert memo.transitions == plain.transitions and memo.valuations == plain.valuations
+    # 0.45 + 0.45 + 0.1 is exact, so nothing is normalised; 0.4 makes [go] sum to 0.95
+    memo, plain = both(SYNC_MODEL.replace("0.1 : true", "0.05 : true"), normalize=True)
+    assert memo.transitions == plain.transitions and memo.warnings == plain.warnings
+    (w,) = [w for w in memo.warnings if "normalised" in w]
+    n = int(w.split("normalised ")[1].split()[0])
+    states_y_ge_x = sum(1 for v in memo.valuations if v[1] >= v[0] and v[0] < 5)
+    assert n >= states_y_ge_x > 5  # once per state (and action) where it is used
+    # an update out of range in some reachable states only: same first state, same message
+    memo, plain = both(SYNC_MODEL.replace("(x'=max(0, x-1))", "(x'=x-1)"))
+    assert isinstance(memo, str) and memo == plain and "outside its range" in memo
+    # a clash between synchronised updates, found after memoised states of that action
+    clash = ("global g : [0..1] init 0;\n" + SYNC_MODEL
+             .replace("[look] true -> (t'=near)", "[look] y != 3 -> (t'=near); [look] y = 3 -> (g'=1)")
+             .replace("1 - 1/(x + 2) : true", "1 - 1/(x + 2) : (g'=x=1?1:0)"))
+    memo, plain = both(clash)
+    assert isinstance(memo, str) and memo == plain and "both update g" in memo, memo
