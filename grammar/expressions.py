@@ -337,10 +337,9 @@ class Compiler:
 
 def state_key(idx: tuple[int, ...]) -> Callable:
     """``v -> the values of v at positions idx`` (hashable; the bare value for one)."""
-    if len(idx) == 1:
-        (i,) = idx
-        return lambda v: v[i]
-    return lambda v: tuple(v[i] for i in idx)
+    if not idx:
+        return lambda v: ()
+    return operator.itemgetter(*idx)
 
 
 def states_where(model, expr) -> frozenset[int]:

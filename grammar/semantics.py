@@ -599,10 +599,10 @@ class _Builder:
                 if len(parts) == 1:
                     trans[a] = self.command_dist(parts[0], v)
                     continue
-                mk = None
-                if all(c[3] is not None for c in parts):
-                    ks = tuple(c[3](v) for c in parts)
-                    mk = (a, tuple(map(id, parts)), ks)
+                mk = ks = None
+                if None not in (kf := [c[3] for c in parts]):
+                    ks = [f(v) for f in kf]
+                    mk = (a, tuple(map(id, parts)), tuple(ks))
                     got = self.sync_memo.get(mk)
                     if got is not None:
                         trans[a] = got[0]
