@@ -62,9 +62,7 @@ def load(spec):
     if kind == "prism":
         return load_model(REPO / spec[1], None)
     if kind == "cassandra":
-        from surecost.grammar.cassandra import load_cassandra
-
-        return load_cassandra(EXTERNAL / spec[1], target=spec[2])
+        return load_model(EXTERNAL / spec[1], None, target=spec[2])  # as the CLI reads it
     if kind == "teach":
         import tempfile
 
