@@ -36,7 +36,8 @@ def load_model(path: str | Path, constants: dict[str, str] | str | None = None,
                **options) -> ExplicitPOMDP:
     """Parse and build the model at ``path`` exactly: PRISM language, Cassandra, or Storm's
     DRN (by suffix ``.drn``, or by content — a first line ``@type:`` — for other names
-    that are not PRISM or Cassandra suffixes, e.g. PAYNT's ``sketch.templ``)."""
+    that are not PRISM or Cassandra suffixes, e.g. PAYNT's ``sketch.templ``).
+    ``progress=callable`` hears the PRISM builder's progress (``semantics.build_file``)."""
     if isinstance(constants, str) or constants is None:
         constants = parse_constants(constants)
     with gc_paused():
@@ -44,6 +45,7 @@ def load_model(path: str | Path, constants: dict[str, str] | str | None = None,
 
 
 def _load(path: str | Path, constants: dict, options: dict) -> ExplicitPOMDP:
+    progress = options.pop("progress", None)  # the PRISM builder's (the others take ~1 s)
     p = Path(path)
     if not p.exists():
         raise ModelError("no such file", str(path))
@@ -58,7 +60,7 @@ def _load(path: str | Path, constants: dict, options: dict) -> ExplicitPOMDP:
         return load_drn(p, constants)
     from .semantics import build_file
 
-    return build_file(p, constants, **options)
+    return build_file(p, constants, progress=progress, **options)
 
 
 def is_drn(path: str | Path) -> bool:

@@ -55,6 +55,7 @@ from __future__ import annotations
 
 import itertools
 import re
+import time
 from collections import deque
 from dataclasses import replace
 from fractions import Fraction
@@ -73,6 +74,7 @@ _NOKEY = object()
 # builder just computes). PRISM modules read few variables each, so a model of 10^5
 # states has far fewer distinct local situations than states.
 MEMO_LIMIT = 1 << 16
+PROGRESS_EVERY = 1.0  # seconds between the builder's progress messages (the first after one)
 
 
 def _union(exprs, cc: Compiler) -> tuple[int, ...] | None:
@@ -87,23 +89,28 @@ def _union(exprs, cc: Compiler) -> tuple[int, ...] | None:
 
 
 def build_file(path, constants: dict[str, str] | None = None, normalize: bool = False,
-               **_ignored) -> ExplicitPOMDP:
-    """Parse and build the PRISM model file at ``path`` (exact, Storm-compatible counts)."""
-    return build_model(parse_model_file(path), constants, normalize=normalize)
+               progress=None, **_ignored) -> ExplicitPOMDP:
+    """Parse and build the PRISM model file at ``path`` (exact, Storm-compatible counts).
+    ``progress(msg)``, if given, hears about the exploration about once a second after
+    the first second (large models take seconds to build)."""
+    return build_model(parse_model_file(path), constants, normalize=normalize,
+                       progress=progress)
 
 
 def build_text(text: str, constants: dict[str, str] | None = None, source: str = "<input>",
-               normalize: bool = False) -> ExplicitPOMDP:
+               normalize: bool = False, progress=None) -> ExplicitPOMDP:
     """Parse and build PRISM model text (``source`` names it in messages)."""
-    return build_model(parse_model(text, source), constants, normalize=normalize)
+    return build_model(parse_model(text, source), constants, normalize=normalize,
+                       progress=progress)
 
 
 def build_model(model: ast.Model, constants: dict[str, str] | None = None,
-                normalize: bool = False) -> ExplicitPOMDP:
+                normalize: bool = False, progress=None) -> ExplicitPOMDP:
     """Build the explicit POMDP of a parsed model (see the module docstring; the garbage
-    collector is paused meanwhile, ``explicit.gc_paused``)."""
+    collector is paused meanwhile, ``explicit.gc_paused``); ``progress``: see
+    :func:`build_file`."""
     with gc_paused():
-        return _Builder(model, dict(constants or {}), normalize).build()
+        return _Builder(model, dict(constants or {}), normalize, progress).build()
 
 
 # ------------------------------------------------------------------ helpers
@@ -201,8 +208,10 @@ def _typed_override(name: str, ctype: str | None, text: str):
 
 
 class _Builder:
-    def __init__(self, model: ast.Model, overrides: dict[str, str], normalize: bool):
+    def __init__(self, model: ast.Model, overrides: dict[str, str], normalize: bool,
+                 progress=None):
         self.m = model
+        self.progress = progress
         self.src = model.source
         self.overrides = overrides
         self.normalize = normalize
@@ -566,8 +575,16 @@ class _Builder:
         queue = deque(range(len(states)))
         all_actions = sorted(set().union(*self.alphabets))
         users = {a: [i for i, al in enumerate(self.alphabets) if a in al] for a in all_actions}
+        progress = self.progress
+        t0 = time.monotonic()
+        t_next = t0 + PROGRESS_EVERY
         while queue:
             s = queue.popleft()
+            if progress is not None and s and not s & 1023 and time.monotonic() >= t_next:
+                t = time.monotonic()
+                progress(f"building: {len(states)} states found, {len(queue)} to expand, "
+                         f"{t - t0:.0f}s")
+                t_next = t + PROGRESS_EVERY
             v = states[s]
             enabled = self.enabled_commands(v)
             trans: dict[str, list] = {}

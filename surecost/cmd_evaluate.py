@@ -56,9 +56,9 @@ def _property(model, text):
 def run(args) -> int:
     from surecost.evaluate import JsonStrategy, evaluate, parse_word
     from surecost.grammar.explicit import make_problem
-    from surecost.grammar.loader import load_model
+    from surecost.progress import load_shown
 
-    model = load_model(args.model, args.const)
+    model = load_shown(args.model, args.const, not args.quiet and not args.json)
     prop = _property(model, args.prop)
     problem = make_problem(model, prop, allow_negative=True)
     text = args.strategy

@@ -20,7 +20,8 @@ from __future__ import annotations
 import json
 from fractions import Fraction
 
-from surecost.grammar.loader import load_model, parse_constants
+from surecost.grammar.loader import parse_constants
+from surecost.progress import load_shown
 
 
 def _q(x: Fraction) -> str:
@@ -97,7 +98,7 @@ def render(info: dict) -> str:
 
 def run(args) -> int:
     """Load the model and print its summary (exit 0; ModelError -> exit 2 in the CLI)."""
-    model = load_model(args.model, parse_constants(args.const))
+    model = load_shown(args.model, parse_constants(args.const), not args.quiet and not args.json)
     info = summary(model)
     if args.json:
         print(json.dumps(info, indent=1))

@@ -205,13 +205,13 @@ def _method(args) -> str:
 
 def run(args) -> int:
     from surecost import api
-    from surecost.grammar.loader import load_model
+    from surecost.progress import load_shown
 
     if args.epsilon is not None and args.epsilon < 0:
         raise ModelError(f"--epsilon must be non-negative, got {args.epsilon}", "--epsilon")
     method = _method(args)
     props = _props(args)
-    model = load_model(args.model, args.const)
+    model = load_shown(args.model, args.const, not args.quiet)
     # Every property is fixed on the model before the first solve, so an unknown label or
     # reward structure in the third property is reported before minutes go into the first.
     todo = ([(api.problem_of(model, t), None) for t in props] if len(props) > 1

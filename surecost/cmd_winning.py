@@ -115,11 +115,11 @@ def _dot(problem, view: _View, path: str) -> int:
 
 def run(args) -> int:
     from surecost.grammar.explicit import make_problem
-    from surecost.grammar.loader import load_model
+    from surecost.progress import load_shown
     from surecost.grammar.properties import parse_property
 
     t0 = time.perf_counter()
-    model = load_model(args.model, args.const)
+    model = load_shown(args.model, args.const, not args.quiet and not args.json)
     prop = parse_property(args.prop or DEFAULT_PROP)
     problem = make_problem(model, prop)
     progress = _Progress(not args.quiet and not args.json)

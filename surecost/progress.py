@@ -26,3 +26,15 @@ class ProgressLine:
             sys.stderr.write("\n")
             sys.stderr.flush()
             self.dirty = False
+
+
+def load_shown(path, constants, enabled: bool, **options):
+    """``load_model`` with the builder's progress on a :class:`ProgressLine` (a large
+    PRISM model takes seconds to build, before any solve starts)."""
+    from surecost.grammar.loader import load_model
+
+    line = ProgressLine(enabled)
+    try:
+        return load_model(path, constants, progress=line.show if enabled else None, **options)
+    finally:
+        line.done()

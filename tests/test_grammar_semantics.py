@@ -487,3 +487,17 @@ def test_memoised_local_steps_build_the_same_model(monkeypatch):
              .replace("1 - 1/(x + 2) : true", "1 - 1/(x + 2) : (g'=x=1?1:0)"))
     memo, plain = both(clash)
     assert isinstance(memo, str) and memo == plain and "both update g" in memo, memo
+
+
+def test_builder_reports_progress_on_large_models(monkeypatch):
+    """``progress`` hears about the exploration (every 1024 states once PROGRESS_EVERY
+    has passed) and does not change the model; no callback, no messages."""
+    from surecost.grammar import semantics
+
+    src = """mdp
+module m x : [0..5000] init 0; [a] x < 5000 -> 1/2 : (x'=x+1) + 1/2 : true; endmodule"""
+    monkeypatch.setattr(semantics, "PROGRESS_EVERY", 0.0)
+    got = []
+    m = build(src, progress=got.append)
+    assert m.n_states == 5001 and m.transitions == build(src).transitions
+    assert len(got) == 4 and got[0].startswith("building: 1025 states found, 0 to expand, ")
