@@ -153,6 +153,13 @@ def observable_variables(model: ExplicitPOMDP) -> tuple[int, ...] | None:
     return None
 
 
+def action_identifiers(model: ExplicitPOMDP) -> list[str]:
+    """The PRISM action label :func:`write_prism` gives each of ``model.actions`` (names
+    that are keywords, e.g. ``init``, or not identifiers are changed)."""
+    taken: set[str] = {v.name for v in model.variables}
+    return ["" if a == "" else prism_identifier(a, taken) for a in model.actions]
+
+
 def write_prism(model: ExplicitPOMDP, header: str | None = None) -> str:
     """Return PRISM-language text whose built model is ``model`` (see the module doc)."""
     if not model.variables:
@@ -160,9 +167,14 @@ def write_prism(model: ExplicitPOMDP, header: str | None = None) -> str:
     f = _Formatter(model)
     out: list[str] = []
     w = out.append
+    act_names = action_identifiers(model)
+    renamed = [f"{a} -> {n}" for a, n in zip(model.actions, act_names) if a != n]
     if header:
         for line in header.splitlines():
             w(f"// {line}" if line else "//")
+    if renamed:
+        w("// actions renamed to PRISM identifiers: " + ", ".join(renamed))
+    if header or renamed:
         w("")
     w(model.kind if model.kind in ("pomdp", "mdp") else "pomdp")
     w("")
@@ -193,12 +205,6 @@ def write_prism(model: ExplicitPOMDP, header: str | None = None) -> str:
             "language cannot express (import Cassandra files with the initial step)",
             model.source,
         )
-
-    # actions
-    taken: set[str] = {v.name for v in model.variables}
-    act_names = []
-    for a in model.actions:
-        act_names.append("" if a == "" else prism_identifier(a, taken))
 
     w("module M")
     for i, v in enumerate(model.variables):

@@ -18,7 +18,7 @@ from pathlib import Path
 from surecost.fileio import write_atomically
 from surecost.grammar.cassandra import compile_pomdp, parse_cassandra, read_text
 from surecost.grammar.errors import ModelError
-from surecost.grammar.writer import write_prism
+from surecost.grammar.writer import action_identifiers, write_prism
 
 
 def _header(args, cf, model) -> str:
@@ -93,15 +93,30 @@ def _run_drn(args) -> int:
     summary = {"file": str(args.file), "output": str(out), "format": "drn",
                "states": model.n_states, "choices": model.n_choices,
                "observations": model.n_observations, "labels": sorted(model.labels),
-               "rewards": [r.name for r in model.rewards], "warnings": list(model.warnings)}
+               "rewards": [r.name for r in model.rewards], "warnings": list(model.warnings),
+               "renamed_actions": _renamed(model)}
     if args.json:
         print(json.dumps(summary))
     elif not args.quiet:
         print(f"wrote {out}: {model.n_states} states, {model.n_choices} choices, "
               f"{model.n_observations} observations (from Storm DRN)")
-        for wmsg in model.warnings:
-            print(f"warning: {wmsg}", file=sys.stderr)
+        _tell(model, summary)
     return 0
+
+
+def _renamed(model) -> dict[str, str]:
+    """{action: its PRISM label} where the written file had to change the name."""
+    return {a: n for a, n in zip(model.actions, action_identifiers(model)) if a != n}
+
+
+def _tell(model, summary: dict) -> None:
+    for wmsg in model.warnings:
+        print(f"warning: {wmsg}", file=sys.stderr)
+    if summary["renamed_actions"]:
+        print("note: actions renamed to PRISM identifiers (a property or strategy for the "
+              "written file uses the new names): "
+              + ", ".join(f"{a} -> {n}" for a, n in summary["renamed_actions"].items()),
+              file=sys.stderr)
 
 
 def run(args) -> int:
@@ -130,6 +145,7 @@ def run(args) -> int:
         "cassandra_actions": len(cf.actions),
         "cassandra_observations": len(cf.observations),
         "warnings": list(model.warnings),
+        "renamed_actions": _renamed(model),
     }
     if args.json:
         print(json.dumps(summary))
@@ -139,6 +155,5 @@ def run(args) -> int:
         print(f"wrote {out}: {model.n_states} states, {model.n_choices} choices, "
               f"{model.n_observations} observations, {summary['targets']} target state(s) "
               'labelled "goal"')
-        for wmsg in model.warnings:
-            print(f"warning: {wmsg}", file=sys.stderr)
+        _tell(model, summary)
     return 0

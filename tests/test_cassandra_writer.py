@@ -236,3 +236,49 @@ def test_round_trip_prism_models(external):
     for path, consts in [(p, None) for p in paths] + [(external / r, c) for r, c in PRISM_MODELS]:
         m = load_model(path, consts)
         assert_same_model(m, build(write_prism(m)))
+
+
+KEYWORD_ACTIONS = """discount: 0.95
+values: reward
+states: a b goal
+actions: module init go
+observations: o1 o2
+start: uniform
+T: go
+identity
+T: module
+identity
+T: init
+0 0 1
+0 1 0
+0 0 1
+O: *
+uniform
+R: * : * : * : * -1
+"""
+
+
+def test_import_says_which_actions_it_renamed(tmp_path, capsys):
+    """Cassandra actions named like PRISM keywords get new labels; the written file's
+    header, the stderr note and --json's ``renamed_actions`` all say so."""
+    import json
+
+    src = tmp_path / "kw.POMDP"
+    src.write_text(KEYWORD_ACTIONS)
+    out = tmp_path / "kw.prism"
+    assert cli.main(["import", str(src), "--target", "goal", "-o", str(out)]) == 0
+    err = capsys.readouterr().err
+    assert "actions renamed to PRISM identifiers" in err and "init -> init_" in err, err
+    text = out.read_text()
+    assert "// actions renamed to PRISM identifiers: module -> module_, init -> init_" in text
+    assert sorted(build(text).actions) == ["go", "init_", "module_"]
+    assert cli.main(["import", str(src), "--target", "goal", "-o", str(out), "--json"]) == 0
+    got = json.loads(capsys.readouterr().out)
+    assert got["renamed_actions"] == {"module": "module_", "init": "init_"}
+    plain = tmp_path / "plain.POMDP"
+    plain.write_text(KEYWORD_ACTIONS.replace("module init go", "left right go")
+                     .replace("T: module", "T: left").replace("T: init", "T: right"))
+    assert cli.main(["import", str(plain), "--target", "goal", "-o",
+                     str(tmp_path / "plain.prism"), "--json"]) == 0
+    assert json.loads(capsys.readouterr().out)["renamed_actions"] == {}
+    assert "renamed" not in (tmp_path / "plain.prism").read_text()
