@@ -914,30 +914,56 @@ class _Builder:
                 raise self.err(f'reward structure "{rw.name}" is defined twice' if rw.name else
                                "two unnamed reward structures: name them rewards \"name\" ...", rw)
             names.add(rw.name)
-            items = [(it, self.cc.function(it.guard), self.cc.function(it.value)) for it in rw.items]
+            items = [(it, self._reward_item(it)) for it in rw.items]
             st_items = [x for x in items if x[0].action is None]
             tr_items = [x for x in items if x[0].action is not None]
             state_r = []
             act_r = []
+            fr: dict = {}  # one Fraction per distinct value
             # sums stay ints while the values are (Fraction arithmetic is the slow part
             # of building large models); Fraction(total) at the end
             for s, v in enumerate(states):
                 total = 0
-                for it, g, f in st_items:
-                    if self._reward_guard(g, v, it):
-                        total += self._reward_value(f, v, it)
-                state_r.append(Fraction(total))
+                for it, f in st_items:
+                    total += f(v)
+                state_r.append(fr.get(total) or fr.setdefault(total, Fraction(total)))
                 row: dict[int, Fraction] = {}
                 here = choices[s]
-                for it, g, f in tr_items:
+                for it, f in tr_items:
                     if it.action not in here:
                         continue
-                    if self._reward_guard(g, v, it):
+                    x = f(v)
+                    if x is not None:
                         a = aid[it.action]
-                        row[a] = row.get(a, 0) + self._reward_value(f, v, it)
-                act_r.append({a: Fraction(x) for a, x in row.items()})
+                        row[a] = row.get(a, 0) + x
+                act_r.append({a: fr.get(x) or fr.setdefault(x, Fraction(x))
+                              for a, x in row.items()})
             out.append(RewardStructure(rw.name, tuple(state_r), tuple(act_r)))
         return tuple(out)
+
+    def _reward_item(self, it):
+        """``v -> the item's reward in v`` (0 for a state item, None for a transition
+        item, where its guard is false), remembered by the values of the variables the
+        guard and value read (at most MEMO_LIMIT); errors are not remembered."""
+        g, f = self.cc.function(it.guard), self.cc.function(it.value)
+        off = 0 if it.action is None else None
+
+        def item(v):
+            return self._reward_value(f, v, it) if self._reward_guard(g, v, it) else off
+        reads = _union([it.guard, it.value], self.cc)
+        if reads is None:
+            return item
+        key, memo = state_key(reads), {}
+
+        def remembered(v):
+            k = key(v)
+            r = memo.get(k, memo)
+            if r is memo:
+                r = item(v)
+                if len(memo) < MEMO_LIMIT:
+                    memo[k] = r
+            return r
+        return remembered
 
     def _reward_guard(self, g, v, it) -> bool:
         r = self._eval(g, v, it.guard, f"the reward guard at line {it.line}")

@@ -487,6 +487,15 @@ def test_memoised_local_steps_build_the_same_model(monkeypatch):
              .replace("1 - 1/(x + 2) : true", "1 - 1/(x + 2) : (g'=x=1?1:0)"))
     memo, plain = both(clash)
     assert isinstance(memo, str) and memo == plain and "both update g" in memo, memo
+    # reward items are remembered the same way, lazily: a guard false, or an action not
+    # enabled, never evaluates the value
+    rew = SYNC_MODEL + """rewards "r"
+  near : 1/(x + 1); [go] t : x; [look] x > 1 : 3/(x - 1); [look] true : 1;
+endrewards"""
+    memo, plain = both(rew)
+    assert repr(memo.rewards) == repr(plain.rewards) and any(memo.rewards[0].action)
+    memo, plain = both(rew.replace("3/(x - 1)", "3/(x - 4)"))
+    assert isinstance(memo, str) and memo == plain and "division by zero" in memo, memo
 
 
 def test_builder_reports_progress_on_large_models(monkeypatch):
