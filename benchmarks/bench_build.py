@@ -10,7 +10,8 @@
 * The largest external PRISM-language models (``grammar.semantics.build_file``), found by
   Storm's state counts in ``tests/golden/storm_counts.json``.
 * ``--storm``: build the *written* PRISM files of Hallway, Hallway2 and RockSample_4_4
-  with stormpy and show Storm's counts next to ours (STORM-NOTES: 839/4195/22).
+  with stormpy and show Storm's counts next to ours (STORM-NOTES: 839/4195/22), and time
+  Storm building the largest external PRISM models too.
 
 Medians of ``--repeat`` runs, wall time (CPU in parentheses). Writes the part of
 ``benchmarks/RESULTS.md`` between ``<!-- build:begin -->`` and ``<!-- build:end -->``
@@ -76,7 +77,7 @@ def bench_cassandra(repeat: int):
                 m, w2, c2 = timed(lambda: compile_pomdp(cf, target=target))
             parse_w.append(w1), parse_c.append(c1), comp_w.append(w2), comp_c.append(c2)
             tot_w.append(w1 + w2), tot_c.append(c1 + c2)
-            del cf
+            cf = None  # free the parse before the next run
         text, w3, c3 = timed(lambda: write_prism(m))
         wr_w.append(w3), wr_c.append(c3)
         cf = parse_cassandra(read_text(path), str(path))
@@ -89,11 +90,33 @@ def bench_cassandra(repeat: int):
             "write": fmt(wr_w, wr_c), "mb": f"{len(text) / 1e6:.1f}",
         })
         print(f"{label}: {rows[-1]}", file=sys.stderr)
-        del m, text, cf
+        m = text = cf = None
     return rows
 
 
-def bench_prism(repeat: int):
+def storm_build(path: Path, constants: str, repeat: int) -> str:
+    """Storm's parse + build of the same file, with what ours builds too: all labels and
+    reward models, state valuations and choice labels. Median wall (CPU) seconds."""
+    import stormpy
+
+    walls, cpus = [], []
+    for _ in range(repeat):
+        def build():
+            prog = stormpy.parse_prism_program(str(path))
+            if constants:
+                prog, _ = stormpy.instantiate_constants(prog, constants, [])
+            opts = stormpy.BuilderOptions([])
+            opts.set_build_all_labels()
+            opts.set_build_all_reward_models()
+            opts.set_build_state_valuations()
+            opts.set_build_choice_labels()
+            return stormpy.build_model(prog, options=opts)
+        _, w, c = timed(build)
+        walls.append(w), cpus.append(c)
+    return fmt(walls, cpus)
+
+
+def bench_prism(repeat: int, storm: bool = False):
     from surecost.grammar.semantics import build_file
 
     golden = json.loads((REPO / "tests" / "golden" / "storm_counts.json").read_text())["models"]
@@ -117,6 +140,8 @@ def bench_prism(repeat: int):
             "storm": f"{gold['states']}, {gold['choices']}, {gold['observations']}"
                      + ("" if same else " (differs!)"),
             "time": fmt(walls, cpus), "runs": repeat,
+            "storm_time": storm_build(EXTERNAL / rel, gold.get("constants") or "", repeat)
+                          if storm else None,
         })
         print(f"{rel}: {rows[-1]}", file=sys.stderr)
         del m
@@ -178,11 +203,18 @@ def section(cas, prism, storm, repeat) -> str:
         out.append("Explicit PRISM builder (`grammar.semantics.build_file`) on the largest "
                    "external PRISM-language models (by Storm's state count):")
         out.append("")
-        out.append("| file | built states, choices, observations | Storm's | build s | runs |")
-        out.append("|---|---|---|---|---|")
+        with_storm = any(r.get("storm_time") for r in prism)
+        out.append("| file | built states, choices, observations | Storm's | build s | runs |"
+                   + (" Storm build s |" if with_storm else ""))
+        out.append("|---|---|---|---|---|" + ("---|" if with_storm else ""))
         for r in prism:
             out.append(f"| `{r['file']}` | {r['built']} | {r['storm']} | **{r['time']}** "
-                       f"| {r['runs']} |")
+                       f"| {r['runs']} |" + (f" {r['storm_time']} |" if with_storm else ""))
+        if with_storm:
+            out.append("")
+            out.append("Storm build s: stormpy's parse + `build_model` of the same file and "
+                       "constants with what ours builds too (all labels and reward models, "
+                       "state valuations, choice labels), same number of runs.")
     if storm:
         out.append("")
         out.append("Written PRISM files built by Storm (stormpy, `build_model`): the same counts "
@@ -207,11 +239,12 @@ def main(argv=None) -> int:
     ap.add_argument("--prism-repeat", type=int, default=None,
                     help="runs for the PRISM models (default: --repeat)")
     ap.add_argument("--no-prism", action="store_true", help="skip the PRISM models")
-    ap.add_argument("--storm", action="store_true", help="also build the written files in Storm")
+    ap.add_argument("--storm", action="store_true",
+                    help="also build the written files and the PRISM models in Storm")
     ap.add_argument("--no-write", action="store_true", help="print only, leave RESULTS.md")
     args = ap.parse_args(argv)
     cas = bench_cassandra(args.repeat)
-    prism = [] if args.no_prism else bench_prism(args.prism_repeat or args.repeat)
+    prism = [] if args.no_prism else bench_prism(args.prism_repeat or args.repeat, args.storm)
     storm = bench_storm() if args.storm else []
     text = section(cas, prism, storm, args.repeat)
     print(text)
