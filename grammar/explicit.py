@@ -177,18 +177,29 @@ class Problem:
 
 
 @contextmanager
-def gc_paused():
+def gc_paused(freeze: bool = False):
     """Pause the cyclic garbage collector while building: readers and builders make
     millions of small tuples and Fractions and no reference cycles, and each collection
     re-scanned all of them (RockSample[7,8]: about a quarter of the build). Memory is
-    still freed by reference counting."""
+    still freed by reference counting.
+
+    ``freeze``: on success, move everything alive into the collector's permanent
+    generation (``gc.freeze``) before enabling it again. The first collection after a
+    large build would otherwise scan all of it (PAYNT's rocks-4-20: 5 M objects, 1.6 s),
+    and every later full collection during the solve again. Only the outermost pause
+    freezes, and not after an error (whose traceback may hold cycles)."""
     was = gc.isenabled()
     gc.disable()
     try:
         yield
-    finally:
+    except BaseException:
         if was:
             gc.enable()
+        raise
+    if was:
+        if freeze:
+            gc.freeze()
+        gc.enable()
 
 
 def make_problem(model: ExplicitPOMDP, prop, *, allow_negative: bool = False) -> Problem:

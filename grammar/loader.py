@@ -40,7 +40,7 @@ def load_model(path: str | Path, constants: dict[str, str] | str | None = None,
     ``progress=callable`` hears the PRISM builder's progress (``semantics.build_file``)."""
     if isinstance(constants, str) or constants is None:
         constants = parse_constants(constants)
-    with gc_paused():
+    with gc_paused(freeze=True):  # the model lives as long as the run: never scan it
         return _load(path, constants, options)
 
 

@@ -510,3 +510,32 @@ module m x : [0..5000] init 0; [a] x < 5000 -> 1/2 : (x'=x+1) + 1/2 : true; endm
     m = build(src, progress=got.append)
     assert m.n_states == 5001 and m.transitions == build(src).transitions
     assert len(got) == 4 and got[0].startswith("building: 1025 states found, 0 to expand, ")
+
+
+def test_load_model_freezes_what_it_built_only_on_success(tmp_path):
+    """load_model pauses the cyclic GC while building and, on success, freezes what is
+    alive (a large model is never scanned again); after an error nothing is frozen, and
+    the collector is enabled again either way."""
+    import gc
+
+    from surecost.grammar.loader import load_model
+
+    good = tmp_path / "m.prism"
+    good.write_text("mdp module m x : [0..3]; [a] x < 3 -> (x'=x+1); endmodule")
+    bad = tmp_path / "bad.prism"
+    bad.write_text("mdp module m x : [0..3]; [a] true -> (x'=x+1); endmodule")
+    assert gc.isenabled()
+    try:
+        gc.unfreeze()
+        load_model(good)
+        assert gc.isenabled() and gc.get_freeze_count() > 0
+        gc.unfreeze()
+        with pytest.raises(ModelError, match="outside its range"):
+            load_model(bad)
+        assert gc.isenabled() and gc.get_freeze_count() == 0
+        gc.disable()  # an outer pause (or a caller's own choice) is left as it was
+        load_model(good)
+        assert not gc.isenabled() and gc.get_freeze_count() == 0
+    finally:
+        gc.enable()
+        gc.unfreeze()
