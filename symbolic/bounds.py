@@ -102,6 +102,19 @@ ANCHOR = True  # build the belief-anchor bottom controller (stage 1); False: A/B
 # Hallway2 at 120 s: 5 % stopped at 36.7 after 23 s, the rounds settle at ~31.5; the upper
 # search from 36.7 got to 35.3 in the remaining 95 s)
 ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40, "keep_gain": 0.01}
+# Where the noisy Hallway2 controller loses (session 9, 120 s run, 2144 nodes, certified
+# 31.57): simulated it costs 31.40 ± 1.0; the one-step lookahead on its own values (V(b) = min
+# over the nodes of α·b) 27.23 ± 1.4. Along its plays the node it is in is worse than the
+# best node of the class at the actual belief by 0.04 (steps 0–5), 0.25 (5–10), 0.69 (10–20),
+# 1.25 (20–40), 1.66 (40–80) on average (median 0.006, > 1 at 15 % of the steps), the
+# lookahead gains only 0.05–0.4 over that best node: the loss is belief tracking deep in
+# the plays (the 60 000-pair anchors come from 55 simulated plays), not the actions. Tried,
+# not kept: anchors from 300 lookahead plays instead (pass 2: 32.44 against 31.40, same
+# budget); those added to the first anchors (90 000 pairs: 3 rounds in 68 s, 38.3); new
+# nodes at the mean belief entering each simulated edge (parent, z') with the one-step
+# backup, edge re-pointed: root worse (the first-order gain is lost to changed occupancy),
+# and kept only where better at every pair of the parent: 31.83 → 31.74 in 150 s (4
+# rounds), no faster than the search.
 # seconds of the anchor stage's hard share from which it gets 120 000 pairs instead of 60 000;
 # off: at 300 s on the loaded machine (hard share 119 s) the 120 000 rounds were cut at 31.95
 # (60 000: 31.60, converged), [17.53, 31.62] against [18.18, 31.36]; at 600 s (jobs 1,
