@@ -176,6 +176,19 @@ at 52c480e and the short rows at 28d075e with jobs 1, except F(3) (session 8, 2a
   Session 5's CLI run of [5,5] with `--cert` gave [17.3962, 19.1336]; its 131 MB certificate
   checked VERIFIED in 100 s with 8.1 GB of memory, before the checker kept its caches per
   point and support (4× less memory on the 12 and 25 MB certificates measured since).
+- Several points per belief (issue 7, session 9; measured, not built). Since optCost is
+  concave, any packing Σ_i λ_i·b_i ≤ b of points is sound (Lc(b) + Σ_i λ_i·δ_i). On the
+  13 420 points of a 120 s [5,7] search (jobs 1, float lower 17.006), at the 2 676
+  successors of 150 sampled points, the gain over the single-point sawtooth is 0.0074 on
+  average (max 0.51; 24 % gain anything) for a greedy second point on the residual
+  b − λ_1·b_1, 0.0078 with three, and 0.028 (max 0.60; 39 %) for the LP hull (HiGHS, 3.9
+  ms an evaluation). Point backups on that fixed set lift the root 17.006 → 17.0220 in 4
+  sweeps (single point), → 17.0240 (greedy, 3 points), → 17.0223 after one LP sweep
+  (single: 17.0115 after one). A float search with the greedy term (120 s, two searches at
+  once): 16.36 against 16.55, fewer points (its extra term took 26 % of the time).
+  Why greedy adds little: the residual is 0 at the state of the first point's minimum
+  ratio, which lies in most points' supports (median λ_2 = 0; median λ_1 = 0.52, 10 %
+  below 0.008). The coverage of the points, not their interpolation, holds the bound.
 - The long rows' certificates are written and checked in the `check-rows` section (at 50 s;
   session 6, re-checked with the FIB block in session 7).
 - CPU s includes parsing; wall s does not."""
