@@ -187,6 +187,12 @@ at 52c480e and the short rows at 28d075e with jobs 1, except F(3) (session 8, 2a
   Why greedy adds little: the residual is 0 at the state of the first point's minimum
   ratio, which lies in most points' supports (median λ_2 = 0; median λ_1 = 0.52, 10 %
   below 0.008). The coverage of the points, not their interpolation, holds the bound.
+- Which side of [5,7] is weak (session 9, 120 s, jobs 1): the certified controller (47
+  nodes, 21.49) simulates at 21.38 ± 0.21 (2 000 plays); one-step lookahead on its own
+  values at 21.34 ± 0.42, so no value is lost in its belief tracking (unlike Hallway2's).
+  Lookahead on the certified lower bound (15 822 points, sawtooth + FIB) loops forever in
+  a third of 100 plays and averages 21.6 on the others. Nothing found below ~21.4: the
+  lower bound (17.08 at 120 s) is the side to move.
 - The long rows' certificates are written and checked in the `check-rows` section (at 50 s;
   session 6, re-checked with the FIB block in session 7).
 - CPU s includes parsing; wall s does not."""
