@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
+import math
+import os
 import signal
 import sys
 from fractions import Fraction
@@ -32,6 +35,29 @@ def _rational(text: str) -> Fraction:
     except (ValueError, ZeroDivisionError):
         raise argparse.ArgumentTypeError(f"not a rational number: {text!r} "
                                          "(write e.g. 0.1, 1/1000 or 1e-3)") from None
+
+
+def _seconds(text: str) -> float:
+    """A time limit: non-negative seconds (``inf``: none). NaN is refused: every deadline
+    comparison with it is false, so a run given ``nan`` never stopped."""
+    try:
+        s = float(text)
+    except ValueError:
+        s = math.nan
+    if not s >= 0:
+        raise argparse.ArgumentTypeError(f"not a non-negative number of seconds: {text!r}")
+    return s
+
+
+def _count(text: str) -> int:
+    """A non-negative integer limit (``--max-k``, ``--max-beliefs``)."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"not a non-negative integer: {text!r}")
+    return n
 
 
 def _common(p: argparse.ArgumentParser, model: bool = True) -> None:
@@ -64,7 +90,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cert", metavar="FILE", help="write a certificate of the qualitative claim")
     p.add_argument("--engine", choices=["bdd", "explicit"], default="bdd",
                    help="BDD engine (default) or plain sets")
-    p.add_argument("--time-limit", type=float, metavar="S", help="stop exploring after S seconds")
+    p.add_argument("--time-limit", type=_seconds, metavar="S", help="stop exploring after S seconds")
 
     p = sub.add_parser("solve", help="certified [lower, upper] bounds on the optimal cost")
     _common(p)
@@ -80,16 +106,16 @@ def build_parser() -> argparse.ArgumentParser:
                         "below, a finite-state controller above, Algorithm 1's exact "
                         "values where it is fast); paper: the paper's Algorithm 1 alone "
                         "(the default with --max-k or --max-beliefs, its limits)")
-    p.add_argument("--time-limit", type=float, metavar="S",
+    p.add_argument("--time-limit", type=_seconds, metavar="S",
                    help="stop each property's solve after S seconds, model building not "
                         "counted (exit 3)")
     p.add_argument("--jobs", type=int, default=1, metavar="N",
                    help="--method bounds: search with N processes, the N-1 extra ones "
                         "looking for lower-bound points only and sharing them (default 1: "
                         "one process); N up to the number of cores makes sense")
-    p.add_argument("--max-beliefs", type=int, metavar="N",
+    p.add_argument("--max-beliefs", type=_count, metavar="N",
                    help="--method paper: stop past N beliefs (exit 3)")
-    p.add_argument("--max-k", type=int, metavar="K",
+    p.add_argument("--max-k", type=_count, metavar="K",
                    help="--method paper: stop after horizon K (exit 3)")
     p.add_argument("--cert", metavar="FILE", help="write a proof certificate (JSON)")
     p.add_argument("--strategy", metavar="FILE", help="write the strategy (JSON)")
@@ -161,9 +187,12 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:  # not the main thread (an embedding program): leave signals alone
         old_term = None
     try:
+        _check_outputs(args)
         return mod.run(args)
     except ModelError as e:
         print(f"surecost: error: {e}", file=sys.stderr)
+        if getattr(args, "json", False):  # --json promises one JSON object on stdout
+            print(json.dumps({"error": str(e), "exit": EXIT_USAGE}, indent=1))
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("surecost: interrupted", file=sys.stderr)
@@ -173,6 +202,33 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
+
+
+# The options naming files that a command writes, checked before any work: a certificate
+# path in a missing folder used to surface as a traceback after the whole solve.
+_OUTPUTS = (("cert", "--cert"), ("strategy", "--strategy"), ("dot", "--dot"),
+            ("output", "-o"))
+
+
+def _check_outputs(args) -> None:
+    """Refuse an output path that cannot be written (a directory, a missing or read-only
+    folder) before solving, as a user error (exit 2), so no run is lost at its end."""
+    from surecost.grammar.errors import ModelError
+
+    for attr, flag in _OUTPUTS:
+        path = getattr(args, attr, None)
+        if not path:
+            continue
+        folder = os.path.dirname(path) or "."
+        if os.path.isdir(path):
+            why = "it is a directory"
+        elif not os.path.isdir(folder):
+            why = f"no folder {folder}"
+        elif not os.access(folder, os.W_OK | os.X_OK):
+            why = f"folder {folder} is not writable"
+        else:
+            continue
+        raise ModelError(f"cannot write {path}: {why}", flag)
 
 
 def _terminate(signum, frame):

@@ -99,3 +99,56 @@ def test_output_files_get_the_usual_permissions(tmp_path, capsys):
         assert f.stat().st_mode & 0o777 == 0o666 & ~mask, (f, oct(f.stat().st_mode))
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]
     assert json.loads(strat.read_text())["format"] == "surecost-strategy/1"
+
+
+@pytest.mark.parametrize("argv", [
+    ["info", "no-such-model.prism"],
+    ["winning", FIG3, "--prop", 'Pmax>=1 [F "nosuchlabel"]'],
+    ["solve", FIG3, "--prop", 'Rmin=? [F "goal"'],
+    ["solve", FIG3, "-c", "Q=1"],
+])
+def test_json_user_error_is_one_json_object(capsys, argv):
+    """--json promises one JSON object on stdout: a user error used to print nothing there,
+    so a script reading stdout got a decode error instead of the message."""
+    assert main([*argv, "--json", "-q"]) == 2
+    out = json.loads(capsys.readouterr().out)
+    assert out["exit"] == 2 and out["error"]
+
+
+@pytest.mark.parametrize("opt,value", [("--time-limit", "nan"), ("--time-limit", "-1"),
+                                       ("--max-k", "-1"), ("--max-beliefs", "-2")])
+def test_bad_limits_are_usage_errors(capsys, opt, value):
+    """``--time-limit nan`` made every deadline comparison false (the run never stopped);
+    negative limits were accepted silently."""
+    with pytest.raises(SystemExit) as e:
+        main(["solve", FIG3, opt, value, "-q"])
+    assert e.value.code == 2
+    assert "non-negative" in capsys.readouterr().err
+
+
+def test_time_limit_inf_means_none(capsys):
+    assert main(["solve", FIG3, "--time-limit", "inf", "-q"]) == 0
+
+
+@pytest.mark.parametrize("cmd,opt", [("solve", "--cert"), ("solve", "--strategy"),
+                                     ("winning", "--cert"), ("winning", "--dot")])
+def test_unwritable_output_is_refused_before_solving(capsys, tmp_path, cmd, opt):
+    """An output path that is a directory or lies in a missing folder used to surface as an
+    OSError traceback (exit 1) after the whole solve; now exit 2 before any work."""
+    for path in (tmp_path, tmp_path / "missing" / "out.json"):
+        assert main([cmd, FIG3, opt, str(path), "-q"]) == 2
+        err = capsys.readouterr().err
+        assert "Traceback" not in err and f"{opt}: cannot write {path}" in err
+
+
+def test_write_failure_is_a_user_error(tmp_path):
+    """A write that fails only when it happens (disk full, a folder that vanished) is a
+    ModelError naming the file, not a traceback."""
+    from surecost.fileio import write_atomically
+    from surecost.grammar.errors import ModelError
+
+    with pytest.raises(ModelError, match="cannot write the file"):
+        write_atomically(tmp_path / "gone" / "c.json", "{}")
+    (tmp_path / "d").mkdir()
+    with pytest.raises(ModelError, match="cannot write the file"):
+        write_atomically(tmp_path / "d", "{}")
