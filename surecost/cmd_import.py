@@ -120,8 +120,12 @@ def _tell(model, summary: dict) -> None:
 
 
 def run(args) -> int:
-    from surecost.grammar.loader import is_drn
+    from surecost.grammar.loader import PRISM_SUFFIXES, is_drn
 
+    if str(args.file).lower().endswith(PRISM_SUFFIXES):  # else: a Cassandra parse error at 1:1
+        raise ModelError("already in the PRISM language: info, winning and solve read it "
+                         "as it is; import converts Cassandra .POMDP or Storm DRN files",
+                         str(args.file))
     if is_drn(args.file):
         return _run_drn(args)
     if args.target is None:

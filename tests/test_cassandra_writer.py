@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 from fractions import Fraction as F
 
 import pytest
@@ -175,8 +176,6 @@ def test_cli_import_writes_atomically_and_summarises(external, tmp_path, capsys)
 
 
 def test_cli_import_json_and_errors(external, tmp_path, capsys):
-    import json
-
     out = tmp_path / "t.prism"
     rc = cli.main(["import", str(external / "sarsop/Tiger.pomdp"), "--target", "1",
                    "--cost", "2", "--json", "-o", str(out)])
@@ -282,3 +281,16 @@ def test_import_says_which_actions_it_renamed(tmp_path, capsys):
                      str(tmp_path / "plain.prism"), "--json"]) == 0
     assert json.loads(capsys.readouterr().out)["renamed_actions"] == {}
     assert "renamed" not in (tmp_path / "plain.prism").read_text()
+
+
+def test_import_of_a_prism_file_says_so(tmp_path, capsys):
+    """A PRISM file given to import was parsed as Cassandra and refused with "unexpected
+    '//' in the preamble" at 1:1, which reads as a broken file, not a wrong command."""
+    src = tmp_path / "m.prism"
+    src.write_text("pomdp\nmodule m x : [0..1] init 0; [a] true -> (x'=1); endmodule\n")
+    assert cli.main(["import", str(src), "--target", "1", "-o", str(tmp_path / "o.prism"),
+                     "--json"]) == 2
+    out = capsys.readouterr()
+    assert "already in the PRISM language" in out.err
+    assert "PRISM language" in json.loads(out.out)["error"]
+    assert not (tmp_path / "o.prism").exists()
