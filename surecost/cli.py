@@ -23,9 +23,21 @@ EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_LIMIT = 0, 1, 2, 3
 
 
 class _Parser(argparse.ArgumentParser):
+    json_errors = False  # set by main() when the command line asks for --json
+
     def error(self, message):  # argparse exits 2 on usage errors too; keep its text
         self.print_usage(sys.stderr)
+        if self.json_errors:
+            _print_json_error(f"{self.prog}: {message}", check=self.prog.endswith(" check"))
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _print_json_error(message: str, check: bool = False) -> None:
+    """The one JSON object --json promises on stdout, for a run refused as a user error;
+    for ``check``, in the shape of its report (docs/certificate.md)."""
+    obj = {"verdict": "UNKNOWN", "exit": EXIT_USAGE, "error": message, "obligations": []} \
+        if check else {"error": message, "exit": EXIT_USAGE}
+    print(json.dumps(obj, indent=1))
 
 
 def _rational(text: str) -> Fraction:
@@ -167,6 +179,7 @@ def main(argv: list[str] | None = None) -> int:
     from surecost.grammar.errors import ModelError
 
     ap = build_parser()
+    _Parser.json_errors = "--json" in (sys.argv[1:] if argv is None else argv)
     args = ap.parse_args(argv)
     if not args.command:
         ap.print_help()
@@ -192,7 +205,7 @@ def main(argv: list[str] | None = None) -> int:
     except ModelError as e:
         print(f"surecost: error: {e}", file=sys.stderr)
         if getattr(args, "json", False):  # --json promises one JSON object on stdout
-            print(json.dumps({"error": str(e), "exit": EXIT_USAGE}, indent=1))
+            _print_json_error(str(e))
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("surecost: interrupted", file=sys.stderr)

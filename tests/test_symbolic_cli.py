@@ -121,9 +121,11 @@ def test_bad_limits_are_usage_errors(capsys, opt, value):
     """``--time-limit nan`` made every deadline comparison false (the run never stopped);
     negative limits were accepted silently."""
     with pytest.raises(SystemExit) as e:
-        main(["solve", FIG3, opt, value, "-q"])
+        main(["solve", FIG3, opt, value, "-q", "--json"])
     assert e.value.code == 2
-    assert "non-negative" in capsys.readouterr().err
+    out = capsys.readouterr()
+    assert "non-negative" in out.err
+    assert "non-negative" in json.loads(out.out)["error"]  # --json: even a usage error
 
 
 def test_time_limit_inf_means_none(capsys):
@@ -152,3 +154,11 @@ def test_write_failure_is_a_user_error(tmp_path):
     (tmp_path / "d").mkdir()
     with pytest.raises(ModelError, match="cannot write the file"):
         write_atomically(tmp_path / "d", "{}")
+
+
+def test_check_usage_error_json_keeps_the_report_shape(capsys):
+    with pytest.raises(SystemExit) as e:
+        main(["check", FIG3, "--json"])  # CERT missing
+    assert e.value.code == 2
+    out = json.loads(capsys.readouterr().out)
+    assert out["verdict"] == "UNKNOWN" and out["exit"] == 2 and out["obligations"] == []
