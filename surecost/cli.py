@@ -129,10 +129,10 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--method paper: stop past N beliefs (exit 3)")
     p.add_argument("--max-k", type=_count, metavar="K",
                    help="--method paper: stop after horizon K (exit 3)")
-    p.add_argument("--cert", metavar="FILE", help="write a proof certificate (JSON; with "
-                   "--props, one per property: NAME.0.json, NAME.1.json, ...)")
-    p.add_argument("--strategy", metavar="FILE", help="write the strategy (JSON; with --props "
-                   "numbered like --cert)")
+    p.add_argument("--cert", metavar="FILE", help="write a proof certificate (JSON; for several "
+                   "--props properties, one each: NAME.0.json, NAME.1.json, ...)")
+    p.add_argument("--strategy", metavar="FILE", help="write the strategy (JSON; for several --props "
+                   "properties numbered like --cert)")
 
     p = sub.add_parser("check", help="verify a certificate with exact arithmetic")
     _common(p)
