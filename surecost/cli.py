@@ -231,6 +231,8 @@ def _check_outputs(args) -> None:
     from surecost.grammar.errors import ModelError
 
     for attr, flag in _OUTPUTS:
+        if attr == "strategy" and args.command == "evaluate":  # there it is the input
+            continue
         path = getattr(args, attr, None)
         if not path:
             continue

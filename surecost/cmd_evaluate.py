@@ -66,6 +66,8 @@ def run(args) -> int:
     # A file (any name: `solve --strategy` writes where it is told) or inline JSON is a
     # JSON strategy; anything else is a word of actions.
     is_file = path.is_file()
+    if path.is_dir():  # else read as a word: "unknown action '/tmp'"
+        raise ModelError("is a directory, not a strategy file", text)
     if is_file or text.lower().endswith(".json") or text.strip().startswith("{"):
         if text.strip().startswith("{") and not is_file:
             raw = text

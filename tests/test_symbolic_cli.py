@@ -162,3 +162,10 @@ def test_check_usage_error_json_keeps_the_report_shape(capsys):
     assert e.value.code == 2
     out = json.loads(capsys.readouterr().out)
     assert out["verdict"] == "UNKNOWN" and out["exit"] == 2 and out["obligations"] == []
+
+
+def test_evaluate_strategy_is_an_input_not_an_output(capsys, tmp_path):
+    """evaluate's STRATEGY is read: the output-path check must leave it to evaluate."""
+    assert main(["evaluate", FIG3, str(tmp_path)]) == 2
+    err = capsys.readouterr().err
+    assert "cannot write" not in err and "is a directory, not a strategy file" in err
