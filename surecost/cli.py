@@ -205,6 +205,7 @@ def main(argv: list[str] | None = None) -> int:
         _check_outputs(args)
         return mod.run(args)
     except ModelError as e:
+        _hint_cassandra_target(e, args)
         print(f"surecost: error: {e}", file=sys.stderr)
         if getattr(args, "json", False):  # --json promises one JSON object on stdout
             _print_json_error(str(e))
@@ -217,6 +218,18 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
+
+
+def _hint_cassandra_target(e, args) -> None:
+    """A Cassandra file read without ``-c target=...`` has no "goal" label, so the default
+    property fails with 'unknown label "goal" (the model has: none)'; say how to give one
+    (info shows it as a warning, but solve/winning/evaluate stopped before showing it)."""
+    from surecost.grammar.loader import CASSANDRA_SUFFIXES
+
+    model = str(getattr(args, "model", "")).lower()
+    if (e.label == "unknown-label" and model.endswith(CASSANDRA_SUFFIXES)
+            and "target=" not in getattr(args, "const", "")):
+        e.message += "; a Cassandra file gets its \"goal\" label from -c target=STATES"
 
 
 # The options naming files that a command writes, checked before any work: a certificate

@@ -294,3 +294,15 @@ def test_import_of_a_prism_file_says_so(tmp_path, capsys):
     assert "already in the PRISM language" in out.err
     assert "PRISM language" in json.loads(out.out)["error"]
     assert not (tmp_path / "o.prism").exists()
+
+
+def test_solve_of_cassandra_without_target_says_how_to_give_one(tmp_path, capsys):
+    """Without -c target=..., solve failed with 'unknown label "goal" (the model has:
+    none)' and no word of the option; info's warning about it was never shown."""
+    src = tmp_path / "tiger.POMDP"
+    src.write_text(TIGER)
+    assert cli.main(["solve", str(src), "-q"]) == 2
+    assert "from -c target=STATES" in capsys.readouterr().err
+    assert cli.main(["solve", str(src), "-q", "-c", "target=0", "--prop",
+                     'Rmin=? [F "nolabel"]']) == 2
+    assert "target=STATES" not in capsys.readouterr().err
