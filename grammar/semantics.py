@@ -256,7 +256,7 @@ class _Builder:
         for name in self.overrides:
             if name not in decls:
                 known = ", ".join(sorted(decls)) or "none"
-                raise ModelError(f"-c {name}=...: the model has no constant {name} "
+                raise ModelError(f"the model has no constant {name} "
                                  f"(its constants: {known})", "-c")
         self.constants: dict[str, object] = {}
         self.formulas = {}

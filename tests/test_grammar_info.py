@@ -43,7 +43,8 @@ def test_info_missing_constant_exits_2_with_position(capsys):
 
 def test_info_unknown_override_exits_2(capsys):
     assert main(["info", str(MAZE2), "-c", "sl=0,zz=1"]) == 2
-    assert "the model has no constant zz" in capsys.readouterr().err
+    err = capsys.readouterr().err
+    assert "error: -c: the model has no constant zz" in err  # once "-c: -c zz=...:"
 
 
 def test_info_broken_model_subprocess(tmp_path):
