@@ -10,6 +10,9 @@ from __future__ import annotations
 
 import argparse
 import importlib
+import json
+import math
+import os
 import signal
 import sys
 from fractions import Fraction
@@ -20,9 +23,21 @@ EXIT_OK, EXIT_FAIL, EXIT_USAGE, EXIT_LIMIT = 0, 1, 2, 3
 
 
 class _Parser(argparse.ArgumentParser):
+    json_errors = False  # set by main() when the command line asks for --json
+
     def error(self, message):  # argparse exits 2 on usage errors too; keep its text
         self.print_usage(sys.stderr)
+        if self.json_errors:
+            _print_json_error(f"{self.prog}: {message}", check=self.prog.endswith(" check"))
         self.exit(EXIT_USAGE, f"{self.prog}: error: {message}\n")
+
+
+def _print_json_error(message: str, check: bool = False) -> None:
+    """The one JSON object --json promises on stdout, for a run refused as a user error;
+    for ``check``, in the shape of its report (docs/certificate.md)."""
+    obj = {"verdict": "UNKNOWN", "exit": EXIT_USAGE, "error": message, "obligations": []} \
+        if check else {"error": message, "exit": EXIT_USAGE}
+    print(json.dumps(obj, indent=1))
 
 
 def _rational(text: str) -> Fraction:
@@ -32,6 +47,29 @@ def _rational(text: str) -> Fraction:
     except (ValueError, ZeroDivisionError):
         raise argparse.ArgumentTypeError(f"not a rational number: {text!r} "
                                          "(write e.g. 0.1, 1/1000 or 1e-3)") from None
+
+
+def _seconds(text: str) -> float:
+    """A time limit: non-negative seconds (``inf``: none). NaN is refused: every deadline
+    comparison with it is false, so a run given ``nan`` never stopped."""
+    try:
+        s = float(text)
+    except ValueError:
+        s = math.nan
+    if not s >= 0:
+        raise argparse.ArgumentTypeError(f"not a non-negative number of seconds: {text!r}")
+    return s
+
+
+def _count(text: str) -> int:
+    """A non-negative integer limit (``--max-k``, ``--max-beliefs``)."""
+    try:
+        n = int(text)
+    except ValueError:
+        n = -1
+    if n < 0:
+        raise argparse.ArgumentTypeError(f"not a non-negative integer: {text!r}")
+    return n
 
 
 def _common(p: argparse.ArgumentParser, model: bool = True) -> None:
@@ -64,7 +102,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cert", metavar="FILE", help="write a certificate of the qualitative claim")
     p.add_argument("--engine", choices=["bdd", "explicit"], default="bdd",
                    help="BDD engine (default) or plain sets")
-    p.add_argument("--time-limit", type=float, metavar="S", help="stop exploring after S seconds")
+    p.add_argument("--time-limit", type=_seconds, metavar="S", help="stop exploring after S seconds")
 
     p = sub.add_parser("solve", help="certified [lower, upper] bounds on the optimal cost")
     _common(p)
@@ -80,19 +118,21 @@ def build_parser() -> argparse.ArgumentParser:
                         "below, a finite-state controller above, Algorithm 1's exact "
                         "values where it is fast); paper: the paper's Algorithm 1 alone "
                         "(the default with --max-k or --max-beliefs, its limits)")
-    p.add_argument("--time-limit", type=float, metavar="S",
+    p.add_argument("--time-limit", type=_seconds, metavar="S",
                    help="stop each property's solve after S seconds, model building not "
                         "counted (exit 3)")
     p.add_argument("--jobs", type=int, default=1, metavar="N",
                    help="--method bounds: search with N processes, the N-1 extra ones "
                         "looking for lower-bound points only and sharing them (default 1: "
                         "one process); N up to the number of cores makes sense")
-    p.add_argument("--max-beliefs", type=int, metavar="N",
+    p.add_argument("--max-beliefs", type=_count, metavar="N",
                    help="--method paper: stop past N beliefs (exit 3)")
-    p.add_argument("--max-k", type=int, metavar="K",
+    p.add_argument("--max-k", type=_count, metavar="K",
                    help="--method paper: stop after horizon K (exit 3)")
-    p.add_argument("--cert", metavar="FILE", help="write a proof certificate (JSON)")
-    p.add_argument("--strategy", metavar="FILE", help="write the strategy (JSON)")
+    p.add_argument("--cert", metavar="FILE", help="write a proof certificate (JSON; for several "
+                   "--props properties, one each: NAME.0.json, NAME.1.json, ...)")
+    p.add_argument("--strategy", metavar="FILE", help="write the strategy (JSON; for several --props "
+                   "properties numbered like --cert)")
 
     p = sub.add_parser("check", help="verify a certificate with exact arithmetic")
     _common(p)
@@ -141,6 +181,7 @@ def main(argv: list[str] | None = None) -> int:
     from surecost.grammar.errors import ModelError
 
     ap = build_parser()
+    _Parser.json_errors = "--json" in (sys.argv[1:] if argv is None else argv)
     args = ap.parse_args(argv)
     if not args.command:
         ap.print_help()
@@ -161,9 +202,13 @@ def main(argv: list[str] | None = None) -> int:
     except ValueError:  # not the main thread (an embedding program): leave signals alone
         old_term = None
     try:
+        _check_outputs(args)
         return mod.run(args)
     except ModelError as e:
+        _hint_cassandra_target(e, args)
         print(f"surecost: error: {e}", file=sys.stderr)
+        if getattr(args, "json", False):  # --json promises one JSON object on stdout
+            _print_json_error(str(e))
         return EXIT_USAGE
     except KeyboardInterrupt:
         print("surecost: interrupted", file=sys.stderr)
@@ -173,6 +218,47 @@ def main(argv: list[str] | None = None) -> int:
     finally:
         if old_term is not None:
             signal.signal(signal.SIGTERM, old_term)
+
+
+def _hint_cassandra_target(e, args) -> None:
+    """A Cassandra file read without ``-c target=...`` has no "goal" label, so the default
+    property fails with 'unknown label "goal" (the model has: none)'; say how to give one
+    (info shows it as a warning, but solve/winning/evaluate stopped before showing it)."""
+    from surecost.grammar.loader import CASSANDRA_SUFFIXES
+
+    model = str(getattr(args, "model", "")).lower()
+    if (e.label == "unknown-label" and model.endswith(CASSANDRA_SUFFIXES)
+            and "target=" not in getattr(args, "const", "")):
+        e.message += "; a Cassandra file gets its \"goal\" label from -c target=STATES"
+
+
+# The options naming files that a command writes, checked before any work: a certificate
+# path in a missing folder used to surface as a traceback after the whole solve.
+_OUTPUTS = (("cert", "--cert"), ("strategy", "--strategy"), ("dot", "--dot"),
+            ("output", "-o"))
+
+
+def _check_outputs(args) -> None:
+    """Refuse an output path that cannot be written (a directory, a missing or read-only
+    folder) before solving, as a user error (exit 2), so no run is lost at its end."""
+    from surecost.grammar.errors import ModelError
+
+    for attr, flag in _OUTPUTS:
+        if attr == "strategy" and args.command == "evaluate":  # there it is the input
+            continue
+        path = getattr(args, attr, None)
+        if not path:
+            continue
+        folder = os.path.dirname(path) or "."
+        if os.path.isdir(path):
+            why = "it is a directory"
+        elif not os.path.isdir(folder):
+            why = f"no folder {folder}"
+        elif not os.access(folder, os.W_OK | os.X_OK):
+            why = f"folder {folder} is not writable"
+        else:
+            continue
+        raise ModelError(f"cannot write {path}: {why}", flag)
 
 
 def _terminate(signum, frame):
