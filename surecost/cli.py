@@ -102,7 +102,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--cert", metavar="FILE", help="write a certificate of the qualitative claim")
     p.add_argument("--engine", choices=["bdd", "explicit"], default="bdd",
                    help="BDD engine (default) or plain sets")
-    p.add_argument("--time-limit", type=_seconds, metavar="S", help="stop exploring after S seconds")
+    p.add_argument("--time-limit", type=_seconds, metavar="S",
+                   help="stop exploring after S seconds")
 
     p = sub.add_parser("solve", help="certified [lower, upper] bounds on the optimal cost")
     _common(p)
@@ -131,8 +132,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="--method paper: stop after horizon K (exit 3)")
     p.add_argument("--cert", metavar="FILE", help="write a proof certificate (JSON; for several "
                    "--props properties, one each: NAME.0.json, NAME.1.json, ...)")
-    p.add_argument("--strategy", metavar="FILE", help="write the strategy (JSON; for several --props "
-                   "properties numbered like --cert)")
+    p.add_argument("--strategy", metavar="FILE", help="write the strategy (JSON; for several "
+                   "--props properties numbered like --cert)")
 
     p = sub.add_parser("check", help="verify a certificate with exact arithmetic")
     _common(p)
@@ -228,7 +229,7 @@ def _hint_cassandra_target(e, args) -> None:
 
     model = str(getattr(args, "model", "")).lower()
     if (e.label == "unknown-label" and model.endswith(CASSANDRA_SUFFIXES)
-            and "target=" not in getattr(args, "const", "")):
+            and "target=" not in getattr(args, "const", "")):  # main joined the -c items
         e.message += "; a Cassandra file gets its \"goal\" label from -c target=STATES"
 
 
