@@ -1224,9 +1224,14 @@ class _AnchorChain:
         return _reach_back(self.N, self.src, self.dst, ~ok)
 
     def matrix(self, bad: np.ndarray):
-        """(good pair indices, I − P on the good pairs) — a good pair only reaches good ones."""
+        """(good pair indices, I − P on the good pairs) — a good pair only reaches good ones.
+        Kept for the last ``bad``: the improvement round's occupancy solve is on the chain
+        whose values its trial just solved."""
         import scipy.sparse as sp
 
+        memo = self.__dict__.get("_matrix")
+        if memo is not None and np.array_equal(memo[0], bad):
+            return memo[1]
         N = self.N
         good = np.nonzero(~bad)[0]
         gi = np.full(N, -1, dtype=np.int64)
@@ -1234,7 +1239,9 @@ class _AnchorChain:
         e = ~bad[self.src]
         P = sp.csr_matrix((self.pr[e], (gi[self.src[e]], gi[self.dst[e]])),
                           shape=(len(good), len(good)))
-        return good, (sp.identity(len(good), format="csr") - P).tocsr()
+        got = good, (sp.identity(len(good), format="csr") - P).tocsr()
+        self._matrix = (bad.copy(), got)
+        return got
 
     def solve(self, bad: np.ndarray, x0=None, deadline=None, maxiter: int = 5000):
         """Float values of the good pairs (inf on bad ones), or None."""
@@ -1359,6 +1366,48 @@ def _nearest(Y: np.ndarray, A: np.ndarray, An: np.ndarray, am: np.ndarray | None
             same = am[None, :] == np.argmax(Y[k:k + chunk], axis=1)[:, None]
             D = D + 4.0 * ~same  # squared L2 distances are below 2: a different ML loses
         out[k:k + chunk] = np.argmin(D, axis=1)
+    return out
+
+
+def _backup_plan(m, zs: list) -> dict:
+    """{z': [(z, a, M_a^T block z → z')]}: the successor blocks of every class and enabled
+    action grouped by the successor class, so that :func:`_backup_next` multiplies each
+    successor class's candidates once with all the updated beliefs that reach it."""
+    plan: dict = {}
+    for z in zs:
+        for a in m.enabled[z]:
+            for z2, (_, mt, _) in m.blocks(z, a)[1].items():
+                plan.setdefault(z2, []).append((z, a, mt))
+    return plan
+
+
+def _backup_next(plan: dict, W: dict, cand: dict, first: dict, fidx: dict, K: int) -> dict:
+    """{(z, a, z'): (min_j P(z'|b, a)·b'·cand_j, next node of that j)} for the rows b of
+    W[z] (beliefs of class z) and the candidates ``cand[z']`` (anchor alphas of class z',
+    then its fixed node's). One product per successor class over the stacked updates
+    instead of one per (z, a, z'): on noisy Hallway2 (1365 anchors, 16 classes of 88
+    states, every observation possible) the 1360 small products per round cost 1–9 s on
+    the loaded 2-core machine, the 16 large ones a fraction of that."""
+    out = {}
+    for z2, items in plan.items():
+        C = cand[z2]
+        nrow = sum(len(W[z]) for z, _, _ in items)
+        Y = np.empty((nrow, C.shape[1]))
+        r = 0
+        for z, _, mt in items:
+            n = len(W[z])
+            Y[r:r + n] = (mt @ W[z].T).T  # unnormalised: P(z'|b, a)·b'
+            r += n
+        V = Y @ C.T
+        j = np.argmin(V, axis=1)
+        vmin = np.take_along_axis(V, j[:, None], axis=1)[:, 0]
+        nxt_j = np.where(j < len(C) - (1 if z2 in fidx else 0), first[z2] + j,
+                         K + fidx.get(z2, 0))
+        r = 0
+        for z, a, _ in items:
+            n = len(W[z])
+            out[(z, a, z2)] = (vmin[r:r + n], nxt_j[r:r + n])
+            r += n
     return out
 
 
@@ -1673,9 +1722,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             return None
         if not on.any():
             return None
-        bad2 = ch2.bad()
-        if bad2.any():
-            return None
+        bad2 = core  # no pair left that cannot reach T: none without a finite value
         try:
             x2 = ch2.solve(bad2, x, deadline)
         except Timeout:
@@ -1684,6 +1731,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             return None
         return t_act, t_nxt, ch2, x2, bad2, int(on.sum())
     soft, deadline = deadline, (hard if hard is not None else deadline)
+    plan = _backup_plan(m, zs)
     last_gain = 1.0
     f0 = 0  # the first share of FRACS tried in a round
     last_dur = 0.0  # seconds of the last accepted round
@@ -1729,6 +1777,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         new_act = act.copy()
         new_nxt = nxt.copy()
         changed = np.zeros(K, dtype=bool)
+        best_next = _backup_next(plan, W, cand, first, fidx, K)
         for z in zs:
             lo, n = first[z], len(rows[z])
             B = W[z]
@@ -1736,13 +1785,9 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
                 cost, blocks = m.blocks(z, a)
                 q = B @ cost
                 choice = {}
-                for z2, (_, mt, _) in blocks.items():
-                    Y = (mt @ B.T).T  # unnormalised: P(z2)·b'
-                    V = Y @ cand[z2].T
-                    j = np.argmin(V, axis=1)
-                    q = q + V[np.arange(n), j]
-                    nf = len(rows[z2])
-                    choice[z2] = np.where(j < nf, first[z2] + j, K + fidx.get(z2, 0))
+                for z2 in blocks:
+                    vmin, choice[z2] = best_next[(z, a, z2)]
+                    q = q + vmin
                 better = q < best_q[lo:lo + n] - 1e-9 * (1 + np.abs(best_q[lo:lo + n]))
                 if better.any():
                     idx = lo + np.nonzero(better)[0]
