@@ -258,3 +258,65 @@ def test_anchor_pair_budget_grows_with_the_hard_share(monkeypatch):
                        None if hard is None else now + hard)
         got = [b for b in stats["bottom"] if b["kind"] == "anchor"]
         assert got and got[0]["budget"] == want
+
+
+@settings(max_examples=30, deadline=None,
+          suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(small_pomdps(), hst.integers(0, 2 ** 31 - 1), hst.booleans())
+def test_batched_backup_is_the_per_block_backup(problem, seed, with_fixed):
+    """``_backup_next`` (one product per successor class over the stacked updates) gives
+    what the improvement round computed before it, block by block: for every class z,
+    enabled action a and successor class z', min_j (M_a^T b)·cand_j over the candidates of
+    z' and the node of the minimising j (an anchor of z', or z's fixed node)."""
+    win = _win(problem)
+    assume(win.almost_sure)
+    m = _Model(problem, win)
+    zs = sorted(z for z in m.cls if z not in m.tobs)
+    assume(zs)
+    rng = np.random.default_rng(seed)
+    dims = {z: len(m.cls[z]) for z in m.cls}
+    nrows = {z: int(rng.integers(1, 5)) for z in zs}
+    first, k = {}, 0
+    for z in zs:
+        first[z] = k
+        k += nrows[z]
+    K = k
+    fidx = {z: i for i, z in enumerate(zs)} if with_fixed else {}
+    W = {z: rng.dirichlet(np.ones(dims[z]), size=nrows[z]) for z in zs}
+    cand = {z: rng.random((nrows[z] + (1 if z in fidx else 0), dims[z])) * 10 for z in zs}
+    got = BT._backup_next(BT._backup_plan(m, zs), W, cand, first, fidx, K)
+    seen = set()
+    for z in zs:
+        for a in m.enabled[z]:
+            for z2, (_, mt, _) in m.blocks(z, a)[1].items():
+                V = (mt @ W[z].T).T @ cand[z2].T
+                j = np.argmin(V, axis=1)
+                want = np.where(j < nrows[z2], first[z2] + j, K + fidx.get(z2, 0))
+                vmin, nx = got[(z, a, z2)]
+                assert np.allclose(vmin, V.min(axis=1), rtol=1e-12, atol=1e-12)
+                assert nx.tolist() == want.tolist()
+                seen.add((z, a, z2))
+    assert seen == set(got)
+
+
+def test_chain_matrix_is_kept_for_the_same_bad_pairs_only():
+    problem = noisy_tiger()
+    win = _win(problem)
+    m, fv, up, bot, search, fixed = _setup(problem, win)
+    roots = [(b.z, b.x) for _, b in search.roots]
+    ctl = BT.anchor_controller(m, fv, None, fixed, roots, rounds=0)
+    zs = sorted(z for z in m.cls if z not in m.tobs)
+    fz = sorted(fixed)
+    fa = [np.asarray(fixed[z][1], dtype=float) for z in fz]
+    ch = BT._AnchorChain(m, ctl.nnode, np.asarray(ctl.z), ctl.act, ctl.nxt, fa,
+                         {z: len(m.cls[z]) for z in m.cls})
+    assert zs
+    bad = ch.bad()
+    g1, A1 = ch.matrix(bad)
+    assert ch.matrix(bad.copy())[1] is A1  # the same bad pairs: the kept matrix
+    bad2 = bad.copy()
+    bad2[0] = True
+    g2, A2 = ch.matrix(bad2)
+    assert A2 is not A1 and len(g2) == len(g1) - 1 and A2.shape[0] == A1.shape[0] - 1
+    bad2[0] = bad[0] = False  # the kept bad pairs are a copy: the caller's array changed
+    assert ch.matrix(bad2)[1] is not A2
