@@ -115,12 +115,16 @@ ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40, "k
 # backup, edge re-pointed: root worse (the first-order gain is lost to changed occupancy),
 # and kept only where better at every pair of the parent: 31.83 → 31.74 in 150 s (4
 # rounds), no faster than the search.
-# seconds of the anchor stage's hard share from which it gets 120 000 pairs instead of 60 000;
-# off: at 300 s on the loaded machine (hard share 119 s) the 120 000 rounds were cut at 31.95
-# (60 000: 31.60, converged), [17.53, 31.62] against [18.18, 31.36]; at 600 s (jobs 1,
+# seconds of the anchor stage's hard share from which it gets 120 000 pairs instead of 60 000.
+# Was off: at 300 s on the loaded machine (hard share 119 s) the 120 000 rounds were cut at
+# 31.95 (60 000: 31.60, converged), [17.53, 31.62] against [18.18, 31.36]; at 600 s (jobs 1,
 # session 8, ANCHOR_LONG = 200) [18.98, 30.75] against [19.18, 30.99]: the anchor stage
-# took 118 s instead of 50 s (settled at 31.19, not 29.63), the same gap (62 %)
-ANCHOR_LONG = math.inf
+# took 118 s instead of 50 s (settled at 31.19, not 29.63), the same gap (62 %).
+# On since session 9's cheaper rounds (``bottom._backup_next``: 7.3 → 3.5 s a round at
+# 120 000 pairs, 35 rounds to converge in 118 CPU s): noisy Hallway2 at 300 s (jobs 1, back
+# to back) [18.97, 30.02] (58.3 %) against off [18.95, 31.06] (63.9 %); noisy Hallway at
+# 120 s (share below 100 s: 60 000 pairs) [14.22, 15.68] as before the change
+ANCHOR_LONG = 100
 _BIG = 1e300
 FIB_HINT = None  # ``_Lower.hint`` value "L_FIB won at this successor" (rows are ≥ 0; parallel.py
 # sends peer rows as negative numbers, and SubSolution.FIB is -1, so neither can be the marker)
