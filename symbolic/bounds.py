@@ -121,9 +121,10 @@ ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40, "k
 # session 8, ANCHOR_LONG = 200) [18.98, 30.75] against [19.18, 30.99]: the anchor stage
 # took 118 s instead of 50 s (settled at 31.19, not 29.63), the same gap (62 %).
 # On since session 9's cheaper rounds (``bottom._backup_next``: 7.3 → 3.5 s a round at
-# 120 000 pairs, 35 rounds to converge in 118 CPU s): noisy Hallway2 at 300 s (jobs 1, back
-# to back) [18.97, 30.02] (58.3 %) against off [18.95, 31.06] (63.9 %); noisy Hallway at
-# 120 s (share below 100 s: 60 000 pairs) [14.22, 15.68] as before the change
+# 120 000 pairs, 35 rounds to converge in 118 CPU s): noisy Hallway2 at 300 s (jobs 1, off,
+# on, on, off back to back) on [18.97, 30.02], [18.72, 30.01] against off [18.95, 31.06],
+# [19.02, 31.05] (gap 58–60 % against 63–64 %); noisy Hallway at 120 s (share below 100 s:
+# 60 000 pairs) [14.22, 15.68] as before the change. Not measured at 600 s with it on.
 ANCHOR_LONG = 100
 _BIG = 1e300
 FIB_HINT = None  # ``_Lower.hint`` value "L_FIB won at this successor" (rows are ≥ 0; parallel.py
