@@ -133,11 +133,13 @@ Gap = (upper − lower)/lower. Wall time excludes parsing; CPU includes it. Jobs
 processes of the search (`--jobs`; CPU then sums all of them)."""
 
 
-NOTES = """Notes (2026-12-14; each row one run). The long rows were re-run in session 8 at
-76b3931 (DAG points, faster upper and lower checks), one at a time on an otherwise idle
-machine (load average 0.4–1.4 at the start of each row), with `--jobs 2` (one worker process
-searching lower points, both cores busy) except RockSample[7,8] (jobs 1); RockSample[4,4]
-at 52c480e and the short rows at 28d075e with jobs 1, except F(3) (session 8, 2ad4ecc).
+NOTES = """Notes (2026-12-23; each row one run). The noisy Hallway rows were re-run in session 9 at
+ea778e4 (cheaper anchor rounds, 120 000 anchor pairs from a 100 s hard share), the other
+long rows in session 8 at 76b3931 (DAG points, faster upper and lower checks), one at a time
+on an otherwise idle machine (load average 0.4–1.5 at the start of each row), with `--jobs 2`
+(one worker process searching lower points, both cores busy) except RockSample[7,8] (jobs
+1); RockSample[4,4] at 52c480e and the short rows at 28d075e with jobs 1, except F(3)
+(session 8, 2ad4ecc).
 - Fig. 3, the cheese maze and F(3) have a finite reachable belief MDP: the paper's exact
   closure gives the values, which pass the sub-solution check, so lower = upper exactly
   (F(3): 3·2^30 − 2, now 0.4 s CPU: the float value iteration that seeds the exact policy
@@ -154,13 +156,17 @@ at 52c480e and the short rows at 28d075e with jobs 1, except F(3) (session 8, 2a
   initial step). Upper bounds: the belief-anchor controller (`bottom.anchor_controller`,
   anchors from simulated plays from the roots, most-likely-state actions, nearest-anchor
   transitions, improvement rounds that go on while a round gains ≥ 1 %), then the search's
-  nodes, certified on their product chain. Hallway meets 10 % at 132 s (9.04 %, [14.38,
-  15.68]; session 7: 9.32 % at 125 s). Hallway2 is at 55 % ([19.96, 31.03]; session 7: 57 %,
-  [19.80, 31.07]): its upper bound is the weak side (a simulated one-step-lookahead policy
-  averages 27.5 ± 1.1, so optCost ≤ about 27.5; the float search gains little after the
-  anchor rounds, 31.4 → 31.0 in 600 s; 120 000 anchor pairs, `ANCHOR_LONG`, gave upper 30.75
-  against 30.99 and lower 18.98 against 19.18 at 600 s: off). The upper check re-uses the
-  chain rows of unchanged nodes (`bottom.PairCache`): ~1.7× faster, 13 s at 6 000 nodes.
+  nodes, certified on their product chain. Hallway meets 10 % at 158 s (8.26 %, [14.35,
+  15.53]; session 8: 9.04 % at 132 s). Hallway2 is at 47.5 % ([19.80, 29.20]; session 8:
+  55 %, [19.96, 31.03]): its upper bound is the weak side (a simulated one-step-lookahead
+  policy averages 27.5 ± 1.1, so optCost ≤ about 27.5). Session 9 found where its controller
+  loses: along simulated plays the node it is in is worse than the best node of its class at
+  the actual belief by 0.04 (steps 0–5), 0.69 (10–20), 1.66 (40–80), so it is belief
+  tracking deep in the plays, not the actions (details next to `ANCHOR_OPTS`). The anchor
+  rounds now make one backup product per successor class (60 000 pairs: 34.4 → 22.8 CPU s,
+  the same controller), so the 120 000-pair stage (`ANCHOR_LONG` = 100 s of hard share) fits
+  the time: 31.03 → 29.20 at 600 s. The upper check re-uses the chain rows of unchanged
+  nodes (`bottom.PairCache`): ~1.7× faster, 13 s at 6 000 nodes.
 - RockSample: [4,4] meets 10 % in seconds; [5,5] meets it at 566 s (9.26 %, [17.512,
   19.134]; session 7: 9.91 % at 580 s). On [5,5] the upper bound (19.13) stops moving
   after about 30 s while the lower bound keeps rising. [5,7]: 18.8 % ([18.13, 21.53];
