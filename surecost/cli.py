@@ -234,9 +234,11 @@ def _hint_cassandra_target(e, args) -> None:
 
 
 # The options naming files that a command writes, checked before any work: a certificate
-# path in a missing folder used to surface as a traceback after the whole solve.
+# path in a missing folder used to surface as a traceback after the whole solve. The same
+# names are inputs of some commands (check's CERT, evaluate's STRATEGY): not checked there.
 _OUTPUTS = (("cert", "--cert"), ("strategy", "--strategy"), ("dot", "--dot"),
             ("output", "-o"))
+_INPUTS = {("check", "cert"), ("evaluate", "strategy")}
 
 
 def _check_outputs(args) -> None:
@@ -245,7 +247,7 @@ def _check_outputs(args) -> None:
     from surecost.grammar.errors import ModelError
 
     for attr, flag in _OUTPUTS:
-        if attr == "strategy" and args.command == "evaluate":  # there it is the input
+        if (args.command, attr) in _INPUTS:
             continue
         path = getattr(args, attr, None)
         if not path:

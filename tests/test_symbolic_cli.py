@@ -169,3 +169,13 @@ def test_evaluate_strategy_is_an_input_not_an_output(capsys, tmp_path):
     assert main(["evaluate", FIG3, str(tmp_path)]) == 2
     err = capsys.readouterr().err
     assert "cannot write" not in err and "is a directory, not a strategy file" in err
+
+
+def test_check_cert_is_an_input_not_an_output(capsys, tmp_path):
+    """check's CERT is read: the output-path check must leave it to the checker, whose
+    verdict for an unreadable certificate is UNKNOWN in its own report shape."""
+    assert main(["check", FIG3, str(tmp_path), "--json"]) == 2
+    captured = capsys.readouterr()
+    assert "cannot write" not in captured.err
+    out = json.loads(captured.out)
+    assert out["verdict"] == "UNKNOWN" and "cannot read certificate" in out["error"]
