@@ -310,18 +310,7 @@ class Compiler:
         idx = self.reads(e)
         if not idx:  # constant, or reads the state index
             return f
-        memo: dict = {}
-        key = state_key(idx)
-
-        def g(v, s=-1):
-            k = key(v)
-            r = memo.get(k, memo)
-            if r is memo:
-                r = f(v, s)
-                if len(memo) < limit:
-                    memo[k] = r
-            return r
-        return g
+        return remembered(f, state_key(idx), limit)
 
     def value(self, e: ast.Expr):
         """Evaluate a closed expression (no variables) exactly."""
@@ -333,6 +322,22 @@ class Compiler:
             raise self.error("a constant expression may not use variables", e) from None
         except TypeError as err:
             raise self.error(f"type error: {err}", e) from None
+
+
+def remembered(f: Callable, key: Callable, limit: int) -> Callable:
+    """``f(v, *rest)`` remembered by ``key(v)`` (the values of the variables f reads): at
+    most ``limit`` results are kept, then it just computes; errors are not remembered."""
+    memo: dict = {}
+
+    def g(v, *rest):
+        k = key(v)
+        r = memo.get(k, memo)
+        if r is memo:
+            r = f(v, *rest)
+            if len(memo) < limit:
+                memo[k] = r
+        return r
+    return g
 
 
 def state_key(idx: tuple[int, ...]) -> Callable:

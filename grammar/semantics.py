@@ -63,7 +63,7 @@ from fractions import Fraction
 from . import ast
 from .errors import ModelError
 from .explicit import ExplicitPOMDP, RewardStructure, Variable, gc_paused
-from .expressions import Compiler, EvalError, show_value, state_key
+from .expressions import Compiler, EvalError, remembered, show_value, state_key
 from .parser import parse_model, parse_model_file, source_context
 
 MAX_INIT_COMBINATIONS = 1_000_000
@@ -951,19 +951,7 @@ class _Builder:
         def item(v):
             return self._reward_value(f, v, it) if self._reward_guard(g, v, it) else off
         reads = _union([it.guard, it.value], self.cc)
-        if reads is None:
-            return item
-        key, memo = state_key(reads), {}
-
-        def remembered(v):
-            k = key(v)
-            r = memo.get(k, memo)
-            if r is memo:
-                r = item(v)
-                if len(memo) < MEMO_LIMIT:
-                    memo[k] = r
-            return r
-        return remembered
+        return item if reads is None else remembered(item, state_key(reads), MEMO_LIMIT)
 
     def _reward_guard(self, g, v, it) -> bool:
         r = self._eval(g, v, it.guard, f"the reward guard at line {it.line}")
