@@ -44,11 +44,12 @@ The language semantics, decided here and checked with a positioned :class:`Model
   (``[] g : e;`` rewards unlabelled choices); several matching items add up. Values
   are exact; negative values are rejected later, by ``make_problem``.
 
-Speed: a module's enabled commands, a command's distribution and a synchronised product
-are remembered by the values of the variables they read (``MEMO_LIMIT``): PRISM modules
-read few variables, so large models have far fewer local situations than states (PAYNT's
-rocks-4-20 and rocks-16, crypt6: 2–3× faster). Errors are never remembered, so the first
-failing state and its message are those of the plain computation.
+Speed: a module's enabled commands, a command's distribution, a synchronised product and
+a reward item are remembered by the values of the variables they read (``MEMO_LIMIT``):
+PRISM modules read few variables, so large models have far fewer local situations than
+states (PAYNT's rocks-4-20 and rocks-16, crypt6: 2–3× faster). Errors are never
+remembered, so the first failing state and its message are those of the plain
+computation.
 """
 
 from __future__ import annotations
@@ -69,9 +70,9 @@ from .parser import parse_model, parse_model_file, source_context
 MAX_INIT_COMBINATIONS = 1_000_000
 _ZERO, _ONE = Fraction(0), Fraction(1)
 _NOKEY = object()
-# Per module (enabled commands), command (distribution) and synchronised product: at most
-# this many results are remembered by the values of the variables they read (then the
-# builder just computes). PRISM modules read few variables each, so a model of 10^5
+# Per module (enabled commands), command (distribution), synchronised product and reward
+# item: at most this many results are remembered by the values of the variables they read
+# (then the builder just computes). PRISM modules read few variables each, so a model of 10^5
 # states has far fewer distinct local situations than states.
 MEMO_LIMIT = 1 << 16
 PROGRESS_EVERY = 1.0  # seconds between the builder's progress messages (the first after one)

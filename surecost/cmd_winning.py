@@ -115,8 +115,8 @@ def _dot(problem, view: _View, path: str) -> int:
 
 def run(args) -> int:
     from surecost.grammar.explicit import make_problem
-    from surecost.progress import load_shown
     from surecost.grammar.properties import parse_property
+    from surecost.progress import load_shown
 
     t0 = time.perf_counter()
     model = load_shown(args.model, args.const, not args.quiet and not args.json)
