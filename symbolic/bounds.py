@@ -973,6 +973,11 @@ def _float_corners(problem, good: set[int], budget_s: float = 5.0) -> np.ndarray
 
 
 FIB = True  # the lower bound is max(sawtooth, fast informed bound) (A/B runs: False)
+# The product lattice (symbolic/lattice.py) for models with hidden boolean variables, within
+# this share of the time limit: RockSample[5,7]'s certified lower bound 18.13 (sawtooth,
+# 600 s) -> 20.57 (lattice, 3 levels, ~20 s). False: A/B runs.
+LATTICE = True
+LATTICE_SHARE = 0.5
 
 
 def _fib_plan(problem, good) -> list:
@@ -1215,8 +1220,10 @@ class _Search:
         self.rate: dict = {}  # side -> (decayed gain, decayed CPU seconds)
         self.poll = None  # called between iterations of run (--jobs: parallel.Pool.exchange)
 
+    lo_floor = 0.0  # a certified lower bound from elsewhere (the product lattice's)
+
     def bounds(self) -> tuple[float, float]:
-        lo = sum(p * self.L(b) for p, b in self.roots)
+        lo = max(self.lo_floor, sum(p * self.L(b) for p, b in self.roots))
         hi = sum(p * self.U(b) for p, b in self.roots)
         return lo, hi
 
@@ -2487,7 +2494,22 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     fib = _fib(problem, win, m, fv, corners, 5.0 if deadline is None else max(
         0.1, min(5.0, 0.1 * (deadline - time.monotonic())))) if FIB else None
     stats["t_fib"] = round(time.monotonic() - start, 3)
-    base_sub = SubSolution(corners=dict(corners), points=[], fib=fib[0] if fib else None)
+    lattice = None
+    if LATTICE:
+        from .lattice import lattice_bound
+
+        ldl = None if deadline is None else time.monotonic() + LATTICE_SHARE * max(
+            0.0, deadline - time.monotonic())
+        try:
+            lattice, lst = lattice_bound(problem, win, corners, ldl)
+        except KeyboardInterrupt:
+            raise
+        stats["lattice"] = lst
+        if lattice is not None and not lattice.points:
+            lattice = None
+    stats["t_lattice"] = round(time.monotonic() - start, 3)
+    base_sub = SubSolution(corners=dict(corners), points=[], fib=fib[0] if fib else None,
+                           lattice=lattice)
     best_lower = sum((pz * base_sub.value(dict(b)) for pz, b in problem.initial_beliefs),
                      Fraction(0))
     best_sub = base_sub
@@ -2526,6 +2548,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             got = _from_closed(problem, win, it, corners)
             if got is not None:
                 sub, fsc = got
+                sub.lattice = lattice
                 if _verify_closed(problem, it, sub):
                     lo = sum((pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs),
                              Fraction(0))
@@ -2546,6 +2569,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
             sub = _from_dag(problem, it, corners)  # T_k's DAG as points (no DAG in the cert)
             if sub is not None:
                 sub.fib = base_sub.fib
+                sub.lattice = lattice
                 lo = sum((pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs),
                          Fraction(0))
                 if lo > best_lower:
@@ -2579,6 +2603,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     lower = _Lower(m, fv, fib[1] if fib else None)
     lower.fib_exact = fib[0] if fib else None  # the lower check's FIB (lowercert.py)
     search = _Search(problem, win, m, lower, upper, float(epsilon), mode, max_depth)
+    search.lo_floor = float(best_lower)  # (the lattice's, when it beats the sawtooth)
     # class controller, then the belief-anchor controller (bottom.anchor_controller: follows
     # the belief through anchors, falls back to the class controller's nodes; only when the
     # class controller exists), then the support controller — with a short share once the
@@ -2670,6 +2695,8 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         sub = None
         if with_lower:
             sub = certify_lower(problem, win, m, corners, lower, ldead)
+            if sub is not None:
+                sub.lattice = lattice
             t2 = time.monotonic()
             if npts == 0:
                 ccost["lower0"] = t2 - t1

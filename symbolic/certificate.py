@@ -394,7 +394,21 @@ def subsolution_block(problem, sub, cidx: dict[int, int] | None = None) -> dict:
         acts = problem.actions
         block["fib"] = {name(s): {acts[a]: q(v) for a, v in sorted(row.items())}
                         for s, row in sorted(fib.items())}
+    lat = getattr(sub, "lattice", None)
+    if lat is not None and lat.points:  # the product lattice (symbolic/lattice.py)
+        block["lattice"] = lattice_block(problem, lat)
     return block
+
+
+def lattice_block(problem, lat) -> dict:
+    """The ``lattice`` block: factor variables by name, levels, and the points as [base
+    state name, level indices, value] (docs/certificate.md), in a deterministic order."""
+    model = problem.model
+    rep = lat.representatives()
+    pts = [[model.state_name(rep[base]), list(ell), q(v)]
+           for (base, ell), v in sorted(lat.points.items())]
+    return {"variables": [model.variables[i].name for i in lat.variables],
+            "levels": [q(x) for x in lat.levels], "points": pts}
 
 
 def fsc_block(problem, fsc, starts=()) -> dict:

@@ -108,6 +108,9 @@ class SubSolution:
     # Optional fast informed bound (module docstring): {state: {action: α_a(s)}}; a
     # witness entry FIB (= -1) values its successor by max(Lc, L_FIB) ≤ max(L_saw, L_FIB).
     fib: dict[int, dict[int, Fraction]] | None = None
+    # Optional product lattice (symbolic/lattice.py): L = max(L_saw, L_FIB, L_lat), each a
+    # convex combination of checked points and corners.
+    lattice: object | None = None
 
     FIB = -1  # the witness of a successor valued by L_FIB
 
@@ -137,7 +140,8 @@ class SubSolution:
         return sum((p * self.corners.get(s, Fraction(0)) for s, p in belief.items()), Fraction(0))
 
     def value(self, belief: dict[int, Fraction]) -> Fraction:
-        """Return the sawtooth L_saw(b), or max(L_saw, L_FIB)(b) with ``fib`` (exact)."""
+        """Return the sawtooth L_saw(b), max'ed with L_FIB(b) with ``fib`` and with L_lat(b)
+        with ``lattice`` (exact)."""
         base = self.corner_value(belief)
         best = base
         for bi, vi in self.points:
@@ -153,4 +157,10 @@ class SubSolution:
                 if cand > best:
                     best = cand
         f = self.fib_value(belief)
-        return best if f is None or f <= best else f
+        if f is not None and f > best:
+            best = f
+        if self.lattice is not None:
+            x = self.lattice.value(belief, self.corner_value)
+            if x is not None and x > best:
+                best = x
+        return best

@@ -1,0 +1,237 @@
+"""The product-lattice lower bound (symbolic/lattice.py): the rule, the points, the bound.
+
+Every listed point is re-checked here by a plain implementation (Fractions over
+``problem.succ``, no numpy), the decomposition is compared with the belief it claims to
+split, and the bound is compared with upper bounds (certified controllers) and with the
+corner bound it must not fall below.
+"""
+
+from __future__ import annotations
+
+from fractions import Fraction
+from itertools import product
+from pathlib import Path
+
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from surecost import api
+from surecost.grammar.loader import load_model
+from surecost.symbolic import bounds as B
+from surecost.symbolic import lattice as LT
+from surecost.symbolic.evidence import SubSolution
+
+REPO = Path(__file__).resolve().parents[1]
+
+
+def tiny_rocks(acc0="9/10", acc1="4/5", bad=10, left=10) -> str:
+    """A 1×3 RockSample: rocks at x=0 and x=2, start x=1, noisy checks, exit east of x=2."""
+    a0, a1 = Fraction(acc0), Fraction(acc1)
+    lines = [
+        "pomdp",
+        "observables x, o, done endobservables",
+        "module m",
+        "  x : [0..2];",
+        "  o : [0..1];",
+        "  done : bool;",
+        "  r0 : bool;",
+        "  r1 : bool;",
+        "  [west] !done & x>0 -> (x'=x-1)&(o'=0);",
+        "  [west] !done & x=0 -> (done'=true)&(x'=0)&(o'=0)&(r0'=false)&(r1'=false);",
+        "  [east] !done & x<2 -> (x'=x+1)&(o'=0);",
+        "  [east] !done & x=2 -> (done'=true)&(x'=0)&(o'=0)&(r0'=false)&(r1'=false);",
+        "  [sample] !done & x=0 -> (r0'=false)&(o'=0);",
+        "  [sample] !done & x=2 -> (r1'=false)&(o'=0);",
+        "  [sample] !done & x=1 -> (done'=true)&(x'=0)&(o'=0)&(r0'=false)&(r1'=false);",
+    ]
+    for r, (rx, acc) in enumerate(((0, a0), (2, a1))):
+        for x in range(3):
+            q = Fraction(1) if x == rx else acc if abs(x - rx) == 1 else (acc + 1) / 2 - Fraction(1, 4)
+            if q == 1:
+                lines.append(f"  [check{r}] !done & x={x} & r{r} -> (o'=0);")
+                lines.append(f"  [check{r}] !done & x={x} & !r{r} -> (o'=1);")
+            else:
+                lines.append(f"  [check{r}] !done & x={x} & r{r} -> {q}:(o'=0) + {1 - q}:(o'=1);")
+                lines.append(f"  [check{r}] !done & x={x} & !r{r} -> {1 - q}:(o'=0) + {q}:(o'=1);")
+    lines += ["  [west] done -> true;", "  [east] done -> true;", "  [sample] done -> true;",
+              "endmodule",
+              "init !done & x=1 & o=0 endinit",
+              'label "goal" = done;',
+              'rewards "cost"',
+              "  [west] !done & x>0 : 1;",
+              f"  [west] !done & x=0 : 100 + {left}*((r0?1:0)+(r1?1:0));",
+              "  [east] !done & x<2 : 1;",
+              f"  [east] !done & x=2 : 1 + {left}*((r0?1:0)+(r1?1:0));",
+              f"  [sample] !done & x=0 : r0 ? 1 : {bad};",
+              f"  [sample] !done & x=2 : r1 ? 1 : {bad};",
+              f"  [sample] !done & x=1 : 100 + {left}*((r0?1:0)+(r1?1:0));",
+              "  [check0] !done : 1;", "  [check1] !done : 1;",
+              "endrewards"]
+    return "\n".join(lines) + "\n"
+
+
+def setup(text: str):
+    import tempfile
+
+    with tempfile.TemporaryDirectory() as d:
+        path = Path(d) / "tiny.prism"
+        path.write_text(text)
+        model = load_model(path)
+    problem = api.problem_of(model, None)
+    win = api._bounds_state_win(problem, "auto") or api._win(problem, "auto")
+    good = B._winning_states(win, problem.target)
+    fv = B._float_corners(problem, good, 5.0)
+    corners, _ = B.exact_corners(problem, win, fv)
+    return problem, win, corners
+
+
+def plain_check(problem, win, lat, corners) -> int:
+    """Check every listed point with Fractions: v ≤ min_a [c(b,a) + Σ_z P(z)·L_lat(b^{a,z})]
+    (L_lat from the rule itself, unlisted lattice beliefs valued by their corner bound,
+    non-lattice successors by theirs). Returns the number of points checked."""
+    from surecost.symbolic.lowercert import point_actions
+
+    def lc(b):
+        return sum((p * corners.get(s, Fraction(0)) for s, p in b.items()), Fraction(0))
+
+    def L(b):
+        got = lat.value(b, lc)
+        return lc(b) if got is None else got
+
+    n = 0
+    for (base, ell), v in lat.points.items():
+        b = lat.belief(base, ell)
+        assert b is not None and abs(sum(b.values()) - 1) == 0
+        assert len({problem.obs[s] for s in b}) == 1 and not set(b) & problem.target
+        best = None
+        for a in point_actions(problem, win, frozenset(b)):
+            c = sum((p * problem.cost[s][a] for s, p in b.items()), Fraction(0))
+            post: dict[int, dict[int, Fraction]] = {}
+            for s, p in b.items():
+                for t, pr in problem.succ[s][a]:
+                    if t not in problem.target:
+                        post.setdefault(problem.obs[t], {})
+                        post[problem.obs[t]][t] = post[problem.obs[t]].get(t, 0) + p * pr
+            for u in post.values():
+                pz = sum(u.values())
+                c += pz * L({t: x / pz for t, x in u.items()})
+            best = c if best is None or c < best else best
+        assert v <= best, f"point {base, ell}: {v} > backup {best}"
+        n += 1
+    return n
+
+
+def test_factor_variables_are_the_hidden_booleans():
+    problem, _, _ = setup(tiny_rocks())
+    names = [problem.model.variables[i].name for i in LT.factor_variables(problem)]
+    assert names == ["r0", "r1"]
+    fig3 = api.problem_of(load_model(REPO / "models" / "fig3.prism"), None)
+    assert LT.factor_variables(fig3) == ()
+
+
+def test_tiny_rocks_points_pass_a_plain_check_and_bound_lies_below_upper():
+    problem, win, corners = setup(tiny_rocks())
+    lat, st_ = LT.lattice_bound(problem, win, corners)
+    assert lat is not None and st_["levels"] == ["0", "1/2", "1"]
+    assert plain_check(problem, win, lat, corners) == len(lat.points) > 0
+    sub = SubSolution(corners=dict(corners), points=[], lattice=lat)
+    lo = sum(pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs)
+    lc = sum(pz * sub.corner_value(dict(b)) for pz, b in problem.initial_beliefs)
+    assert lo > lc  # the lattice lifts the corner bound
+    res = api.solve(problem, None, epsilon=Fraction(1, 1000), method="bounds", time_limit=20)
+    assert res.upper != float("inf") and lo <= res.upper
+    assert res.lower >= lo  # the solve reports at least the lattice's value
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=list(HealthCheck))
+@given(st.sampled_from(["3/5", "7/10", "9/10", "19/20"]),
+       st.sampled_from(["3/5", "4/5", "99/100"]), st.integers(2, 12), st.integers(0, 12))
+def test_random_tiny_rocks_lattice_is_sound(acc0, acc1, bad, left):
+    problem, win, corners = setup(tiny_rocks(acc0, acc1, bad, left))
+    lat, _ = LT.lattice_bound(problem, win, corners)
+    if lat is None:
+        return
+    plain_check(problem, win, lat, corners)
+    sub = SubSolution(corners=dict(corners), points=[], lattice=lat)
+    lo = sum(pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs)
+    res = api.solve(problem, None, epsilon=Fraction(1, 100), method="bounds", time_limit=5)
+    assert lo <= res.upper
+
+
+@settings(max_examples=60, deadline=None)
+@given(st.lists(st.fractions(0, 1, max_denominator=8), min_size=2, max_size=2),
+       st.booleans(), st.integers(0, 3))
+def test_decompose_splits_products_exactly_and_refuses_others(marg, perturb, which):
+    problem, _, _ = setup(tiny_rocks())
+    V = LT.factor_variables(problem)
+    lat = LT.Lattice(problem, V, (Fraction(0), Fraction(1, 2), Fraction(1)))
+    base = next(lat.base_of(s) for s in range(problem.n_states)
+                if not problem.model.valuations[s][problem.model.variables.index(
+                    next(v for v in problem.model.variables if v.name == "done"))])
+    idx = lat.index()
+    b = {}
+    for bits in product((0, 1), repeat=2):
+        val = list(base)
+        p = Fraction(1)
+        for r, bit, m in zip(V, bits, marg):
+            val[r] = bit
+            p *= m if bit else 1 - m
+        if p:
+            b[idx[tuple(val)]] = p
+    if perturb and len(b) >= 2:
+        ks = sorted(b)
+        s0, s1 = ks[which % len(ks)], ks[(which + 1) % len(ks)]
+        d = min(b[s0], b[s1]) / 3
+        b[s0] += d
+        b[s1] -= d
+    got = lat.decompose(b)
+    # the product test: b is a product of its marginals iff decompose accepts it
+    ms = [sum((p for s, p in b.items() if problem.model.valuations[s][r]), Fraction(0))
+          for r in V]
+    is_product = all(p == Fraction(1) * _prod(problem, V, s, ms) for s, p in b.items())
+    assert (got is not None) == is_product
+    if got is not None:
+        _, parts = got
+        assert sum(w for w, _ in parts) == 1
+        mix: dict[int, Fraction] = {}
+        for w, ell in parts:
+            for s, p in lat.belief(base, ell).items():
+                mix[s] = mix.get(s, 0) + w * p
+        assert {s: p for s, p in mix.items() if p} == b
+
+
+def _prod(problem, V, s, ms):
+    out = Fraction(1)
+    for r, m in zip(V, ms):
+        out *= m if problem.model.valuations[s][r] else 1 - m
+    return out
+
+
+def test_rocksample_4_4_lattice_bound_and_solve():
+    problem, win, corners = _rs44()
+    lat, st_ = LT.lattice_bound(problem, win, corners)
+    assert st_["variables"] == 4 and st_["listed"] == st_["points"] == 2592
+    sub = SubSolution(corners=dict(corners), points=[], lattice=lat)
+    lo = sum(pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs)
+    assert Fraction(14999, 1000) < lo <= 15  # the certified upper bound is 15.000002
+
+
+def _rs44():
+    model = load_model(REPO / "benchmarks" / "models" / "rocksample_4_4.prism")
+    problem = api.problem_of(model, None)
+    win = api._bounds_state_win(problem, "auto") or api._win(problem, "auto")
+    good = B._winning_states(win, problem.target)
+    fv = B._float_corners(problem, good, 5.0)
+    corners, _ = B.exact_corners(problem, win, fv)
+    return problem, win, corners
+
+
+def test_lattice_off_gives_the_sawtooth_only(monkeypatch):
+    problem, win, corners = setup(tiny_rocks())
+    monkeypatch.setattr(B, "LATTICE", False)
+    off = api.solve(problem, None, epsilon=Fraction(1, 1000), method="bounds", time_limit=3)
+    monkeypatch.setattr(B, "LATTICE", True)
+    on = api.solve(problem, None, epsilon=Fraction(1, 1000), method="bounds", time_limit=3)
+    assert on.bounds.stats.get("lattice") and "lattice" not in off.bounds.stats
+    assert on.lower >= off.lower or on.lower == on.upper
