@@ -44,7 +44,8 @@ import numpy as np
 # are ≥ 1, so the shrink leaves slack ≥ MARGIN·v − residual at every row).
 MARGIN = 1e-9
 FULL_BASE = 1 << 16  # a base's whole lattice is listed at its first point if no larger
-MAX_POINTS = 800_000  # lattice beliefs expanded at most (RockSample[7,8] with 3 levels: 642 978)
+MAX_POINTS = 800_000
+FINE_POINTS = 400_000  # the finer levels of :func:`initial_lattice` up to this lattice size  # lattice beliefs expanded at most (RockSample[7,8] with 3 levels: 642 978)
 
 
 @dataclass
@@ -203,6 +204,15 @@ def initial_lattice(problem, V) -> tuple[tuple[Fraction, ...], list] | None:
         for r in V:
             marg.add(sum((p for s, p in items if vals[s][r]), Fraction(0)))
     levels = tuple(sorted(marg | {Fraction(0), Fraction(1)}))
+    # finer levels where the whole lattice stays small: m/10 and 1 − (1 − m)/10 next to
+    # each inner level m (RockSample's checks are 93–98 % accurate: one check moves a
+    # marginal 1/2 to about 0.95). RockSample[5,5] (float): {0, 1/2, 1} 17.24, with
+    # 1/20 and 19/20 18.44; the certified sawtooth alone reaches 17.51 in 600 s.
+    inner = [m for m in levels if 0 < m < 1]
+    fine = tuple(sorted(set(levels) | {m / 10 for m in inner} | {1 - (1 - m) / 10 for m in inner}))
+    nb = len({lat.base_of(s) for s in range(problem.n_states) if s not in problem.target})
+    if len(fine) > len(levels) and nb * len(fine) ** len(V) <= FINE_POINTS:
+        levels = fine
     lat.levels = levels
     roots = []
     for _, b in problem.initial_beliefs:
@@ -476,8 +486,8 @@ class _Build:
         nr = np.stack([U[:, cbits[:, r] == 1].sum(1) for r in range(k)], axis=1) \
             if len(cols) else np.zeros((len(U), k), dtype=np.int64)
         ok = has.copy()
-        big = int(U.max(initial=0)) * int(N.max(initial=0))
-        if not one_base or big >= (1 << 62) or U.dtype == object:
+        big = int(U.max(initial=0)) * int(N.max(initial=0)) >= (1 << 62)
+        if not one_base or U.dtype == object:
             ok[:] = False  # rare: Python-int path per row below
         else:
             # product check on the nonzeros: for each free r and each nonzero u(row, t),
@@ -487,17 +497,23 @@ class _Build:
             where[codes] = np.arange(len(codes))
             rz, cz = np.nonzero(U)
             xz = U[rz, cz]
+            NN, NR = N, nr
+            if big:  # products past int64 (fine levels): the same test on Python integers
+                xz = xz.astype(object)
+                NN, NR = N.astype(object), nr.astype(object)
             for r in range(k):
-                nrr = nr[:, r]
-                free = (nrr > 0) & (nrr < N)
+                nrr = NR[:, r]
+                free = (nr[:, r] > 0) & (nr[:, r] < N)
                 if not free[rz].any():
                     continue
                 pc = where[codes[cz] ^ (1 << r)]
                 y = np.where(pc >= 0, U[rz, np.maximum(pc, 0)], 0)
+                if big:
+                    y = y.astype(object)
                 one = cbits[cz, r] == 1
                 x0 = np.where(one, y, xz)
                 x1 = np.where(one, xz, y)
-                good = x1 * (N - nrr)[rz] == x0 * nrr[rz]
+                good = x1 * (NN - nrr)[rz] == x0 * nrr[rz]
                 bad = free[rz] & ~good
                 if bad.any():
                     ok[rz[bad]] = False

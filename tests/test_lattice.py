@@ -12,7 +12,6 @@ from fractions import Fraction
 from itertools import product
 from pathlib import Path
 
-import pytest
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
@@ -133,7 +132,7 @@ def test_factor_variables_are_the_hidden_booleans():
 def test_tiny_rocks_points_pass_a_plain_check_and_bound_lies_below_upper():
     problem, win, corners = setup(tiny_rocks())
     lat, st_ = LT.lattice_bound(problem, win, corners)
-    assert lat is not None and st_["levels"] == ["0", "1/2", "1"]
+    assert lat is not None and st_["levels"] == ["0", "1/20", "1/2", "19/20", "1"]
     assert plain_check(problem, win, lat, corners) == len(lat.points) > 0
     sub = SubSolution(corners=dict(corners), points=[], lattice=lat)
     lo = sum(pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs)
@@ -211,7 +210,8 @@ def _prod(problem, V, s, ms):
 def test_rocksample_4_4_lattice_bound_and_solve():
     problem, win, corners = _rs44()
     lat, st_ = LT.lattice_bound(problem, win, corners)
-    assert st_["variables"] == 4 and st_["listed"] == st_["points"] == 2592
+    # 4 rocks, 16 cells × 2 sensor outputs: 32 bases × 5^4 level vectors (fine levels)
+    assert st_["variables"] == 4 and st_["listed"] == st_["points"] == 20000
     sub = SubSolution(corners=dict(corners), points=[], lattice=lat)
     lo = sum(pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs)
     assert Fraction(14999, 1000) < lo <= 15  # the certified upper bound is 15.000002
