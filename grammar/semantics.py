@@ -54,10 +54,10 @@ computation.
 
 from __future__ import annotations
 
+import functools
 import itertools
 import re
 import time
-from collections import deque
 from dataclasses import replace
 from fractions import Fraction
 
@@ -406,7 +406,6 @@ class _Builder:
         self.mod_index = []  # per module: None or (variable index, {value: cmds}, other cmds)
         # per module: None or (key, memo): its enabled commands by the values its guards read
         self.mod_keys = []
-        self.sync_memo: dict = {}  # (action, (command, key) of each part) -> product
         self.alphabets = []
         for mod in mods:
             cmds = []
@@ -433,7 +432,7 @@ class _Builder:
                 reads = _union([u.prob for u in c.updates if u.prob is not None]
                                + [a.expr for u in c.updates for a in u.assigns], cc)
                 cmds.append((c, cc.function(c.guard), tuple(branches),
-                             None if reads is None else state_key(reads), {}))
+                             None if reads is None else state_key(reads), {}, reads))
                 if c.action:
                     alpha.add(c.action)
             self.mod_cmds.append(cmds)
@@ -553,6 +552,151 @@ class _Builder:
                 v.append(self._check_value(var, val, f"the initial value of {var.name}", d.init, None))
         return [tuple(v)]
 
+    # -------------------------------------------------------------- the state loop's parts
+
+    def _packing(self) -> None:
+        """Bit fields of the packed state codes: variable i holds ``value - lo`` in
+        ``(hi - lo).bit_length()`` bits from ``_offs[i]`` (a bool: one bit). Every
+        valuation the builder keeps is in range (``_check_value``), so codes and
+        valuations correspond one to one."""
+        self._offs, self._masks, self._lows = [], [], []
+        off = 0
+        for var in self.vars:
+            w = (var.hi - var.lo).bit_length()
+            self._offs.append(off)
+            self._masks.append(((1 << w) - 1) << off)
+            self._lows.append(var.lo)
+            off += w
+        self._all = (1 << off) - 1
+
+    def _pack(self, dist) -> tuple:
+        """``dist`` ([(p, ((idx, value), ...)), ...]) as ((p, keep, bits, updates), ...):
+        a successor's code is ``(code & keep) | bits``."""
+        offs, masks, lows, full = self._offs, self._masks, self._lows, self._all
+        out = []
+        for p, upd in dist:
+            m = b = 0
+            for i, x in upd:
+                m |= masks[i]
+                b |= (x - lows[i]) << offs[i]
+            out.append((p, full & ~m, b, upd))
+        return tuple(out)
+
+    def _enabled(self, v) -> tuple[list[dict[str, list]], bool]:
+        """Per module, {action: [enabled commands]} in state v (shared: do not change),
+        remembered by the values of the variables the module's guards read; and whether
+        every module's groups came from (or went into) its memo, so that their identities
+        name the situation (``_plan``)."""
+        out = []
+        stable = True
+        for cmds, index, mk in zip(self.mod_cmds, self.mod_index, self.mod_keys):
+            if mk is not None:
+                k = mk[0](v)
+                groups = mk[1].get(k)
+                if groups is not None:
+                    out.append(groups)
+                    continue
+            else:
+                stable = False
+            if index is not None:
+                var, full, others = index
+                cmds = full.get(v[var], others)
+            groups = {}
+            for c in cmds:
+                g = self._eval(c[1], v, c[0].guard, f"the guard at line {c[0].line}")
+                if g is True:
+                    groups.setdefault(c[0].action, []).append(c)
+                elif g is not False:
+                    raise self.err(f"the guard is not boolean (value {show_value(g)}) in state "
+                                   f"({self._name(v)})", c[0].guard, label="type")
+            out.append(groups)
+            if mk is not None:
+                if len(mk[1]) < MEMO_LIMIT:
+                    mk[1][k] = groups
+                else:
+                    stable = False
+        return out, stable
+
+    def _plan(self, enabled, users, all_actions) -> tuple:
+        """What a state with these enabled commands does, in order: per choice (candidate
+        action id, the synchronising commands, the key of their joint distribution, its
+        memo, None), or a last step (..., error) that raises the error the state loop
+        would meet there (two unlabelled commands, two [a] commands of one module)."""
+        steps = []
+        unl = [(m, c) for m, lst in enumerate(enabled) for c in lst.get("", ())]
+        if len(unl) > 1:
+            (_, c1), (_, c2) = unl[0], unl[1]
+
+            def err(v):
+                return self.err(f"two unlabelled commands (lines {c1[0].line} and "
+                                f"{c2[0].line}) are enabled in state ({self._name(v)}); a "
+                                "POMDP needs one distribution per action: give them different "
+                                "action labels", c2[0], label="nondeterminism")
+            return ((None, None, None, None, err),)
+        if unl:
+            steps.append(self._step(0, "", [unl[0][1]]))
+        for ai, a in enumerate(all_actions, 1):
+            parts = []
+            for mi in users[a]:
+                lst = enabled[mi].get(a)
+                if not lst:
+                    parts = None
+                    break
+                if len(lst) > 1:
+                    def err(v, a=a, lst=lst):
+                        return self.err(
+                            f"two [{a}] commands of one module (lines {lst[0][0].line} and "
+                            f"{lst[1][0].line}) are enabled in state ({self._name(v)}); a POMDP "
+                            "needs one distribution per action label (Storm refuses this too)",
+                            lst[1][0], label="nondeterminism")
+                    steps.append((None, None, None, None, err))
+                    return tuple(steps)
+                parts.append(lst[0])
+            if parts is not None:
+                steps.append(self._step(ai, a, parts))
+        return tuple(steps)
+
+    def _step(self, aid: int, a: str, parts: list) -> tuple:
+        """A plan's choice: its memo (shared by every plan with these commands) is keyed
+        by the values of the variables the commands' probabilities and updates read."""
+        key = (a, tuple(map(id, parts)))
+        memo = self._step_memos.get(key)
+        if memo is None:
+            memo = self._step_memos[key] = {}
+        if len(parts) == 1:
+            kf = parts[0][3]
+        elif any(c[5] is None for c in parts):
+            kf = None
+        else:
+            kf = state_key(tuple(sorted(set().union(*(c[5] for c in parts)))))
+        return (aid, tuple(parts), kf, memo, None)
+
+    def _step_dist(self, a: str, parts, v) -> list[tuple[Fraction, tuple]]:
+        """The joint distribution of the synchronising commands ``parts`` in ``v``."""
+        if len(parts) == 1:
+            c = parts[0]
+            return self._dist(c[0], c[2], v)
+        dist = None
+        for c in parts:
+            d = self.command_dist(c, v)
+            if dist is None:
+                dist = d
+                continue
+            new = []
+            for p1, u1 in dist:
+                vars1 = {i for i, _ in u1}
+                for p2, u2 in d:
+                    clash = [i for i, _ in u2 if i in vars1]
+                    if clash:
+                        raise self.err(
+                            f"two modules synchronising on [{a}] both update "
+                            f"{self.vars[clash[0]].name} in state ({self._name(v)})",
+                            c[0], label="sync-conflict")
+                    p = p2 if p1 is _ONE else (p1 if p2 is _ONE else p1 * p2)
+                    new.append((p, u1 + u2))
+            dist = new
+        return dist
+
     # -------------------------------------------------------------- the build
 
     def build(self) -> ExplicitPOMDP:
@@ -566,115 +710,110 @@ class _Builder:
         self._normalized = 0
         inits = self.initial_states()
 
-        index: dict[tuple, int] = {}
+        # States are interned by a packed integer code (each variable's value minus its
+        # lower bound in a bit field, ``_packing``): a successor's code is the current
+        # code with the updated fields replaced, ``(code & keep) | bits``, so the lookup
+        # of a known state builds no tuple; a new state's tuple is built once.
+        self._packing()
+        offs, lows = self._offs, self._lows
+        index: dict[int, int] = {}
         states: list[tuple] = []
+        codes: list[int] = []
         for v in inits:
-            index[v] = len(states)
+            c = sum((x - lo) << o for x, lo, o in zip(v, lows, offs))
+            index[c] = len(states)
             states.append(v)
-        choices: list[dict[str, dict[int, Fraction]]] = []
+            codes.append(c)
+        # rows[s]: {candidate action id: ((successor, probability), ...) sorted}
+        rows: list[dict[int, tuple]] = []
+        plan_of: list[int] = []  # per state: the number of its plan (same plan, same actions)
         deadlocks = []
-        queue = deque(range(len(states)))
         all_actions = sorted(set().union(*self.alphabets))
+        cand = [""] + all_actions  # candidate action ids: sorted names ("" first)
         users = {a: [i for i, al in enumerate(self.alphabets) if a in al] for a in all_actions}
+        plans: dict[tuple, tuple] = {}  # ids of the modules' enabled groups -> plan
+        self._step_memos = {}
         progress = self.progress
         t0 = time.monotonic()
         t_next = t0 + PROGRESS_EVERY
-        while queue:
-            s = queue.popleft()
+        one = Fraction(1)
+        s = 0
+        while s < len(states):
             if progress is not None and s and not s & 1023 and time.monotonic() >= t_next:
                 t = time.monotonic()
-                progress(f"building: {len(states)} states found, {len(queue)} to expand, "
-                         f"{t - t0:.0f}s")
+                progress(f"building: {len(states)} states found, {len(states) - s - 1} to "
+                         f"expand, {t - t0:.0f}s")
                 t_next = t + PROGRESS_EVERY
             v = states[s]
-            enabled = self.enabled_commands(v)
-            trans: dict[str, list] = {}
-            unl = [(m, c) for m, lst in enumerate(enabled) for c in lst.get("", ())]
-            if len(unl) > 1:
-                (_, c1), (_, c2) = unl[0], unl[1]
-                raise self.err(f"two unlabelled commands (lines {c1[0].line} and {c2[0].line}) "
-                               f"are enabled in state ({self._name(v)}); a POMDP needs one "
-                               "distribution per action: give them different action labels",
-                               c2[0], label="nondeterminism")
-            if unl:
-                trans[""] = self.command_dist(unl[0][1], v)
-            for a in all_actions:
-                parts = []
-                for mi in users[a]:
-                    lst = enabled[mi].get(a)
-                    if not lst:
-                        parts = None
-                        break
-                    if len(lst) > 1:
-                        raise self.err(
-                            f"two [{a}] commands of one module (lines {lst[0][0].line} and "
-                            f"{lst[1][0].line}) are enabled in state ({self._name(v)}); a POMDP "
-                            "needs one distribution per action label (Storm refuses this too)",
-                            lst[1][0], label="nondeterminism")
-                    parts.append(lst[0])
-                if parts is None:
-                    continue
-                if len(parts) == 1:
-                    trans[a] = self.command_dist(parts[0], v)
-                    continue
-                mk = ks = None
-                if None not in (kf := [c[3] for c in parts]):
-                    ks = [f(v) for f in kf]
-                    mk = (a, tuple(map(id, parts)), tuple(ks))
-                    got = self.sync_memo.get(mk)
-                    if got is not None:
-                        trans[a] = got[0]
-                        self._normalized += got[1]
-                        continue
-                n_norm = self._normalized
-                dist = None
-                for i, c in enumerate(parts):
-                    d = self.command_dist(c, v) if mk is None else self.command_dist(c, v, ks[i])
-                    if dist is None:
-                        dist = d
-                        continue
-                    new = []
-                    for p1, u1 in dist:
-                        for p2, u2 in d:
-                            vars1 = {i for i, _ in u1}
-                            clash = [i for i, _ in u2 if i in vars1]
-                            if clash:
-                                raise self.err(
-                                    f"two modules synchronising on [{a}] both update "
-                                    f"{self.vars[clash[0]].name} in state ({self._name(v)})",
-                                    c[0], label="sync-conflict")
-                            p = p2 if p1 is _ONE else (p1 if p2 is _ONE else p1 * p2)
-                            new.append((p, u1 + u2))
-                    dist = new
-                trans[a] = dist
-                if mk is not None and len(self.sync_memo) < MEMO_LIMIT:
-                    self.sync_memo[mk] = (dist, self._normalized - n_norm)
-            if not trans:
-                deadlocks.append(s)
-                choices.append({"": {s: Fraction(1)}})
-                continue
-            row: dict[str, dict[int, Fraction]] = {}
-            for a in sorted(trans):
-                out: dict[int, Fraction] = {}
-                for p, upd in trans[a]:
-                    if upd:
-                        w = list(v)
-                        for i, x in upd:
-                            w[i] = x
-                        t = tuple(w)
+            c = codes[s]
+            enabled, stable = self._enabled(v)
+            if stable:
+                sig = tuple(map(id, enabled))
+                plan = plans.get(sig)
+                if plan is None:
+                    plan = plans[sig] = (len(plans), self._plan(enabled, users, all_actions),
+                                         enabled)
+            else:  # a memo is full: this plan is not remembered
+                plan = (-1, self._plan(enabled, users, all_actions), enabled)
+            row: dict[int, tuple] = {}
+            for aid, parts, kf, memo, errf in plan[1]:
+                if errf is not None:
+                    raise errf(v)
+                if kf is None:
+                    packed = self._pack(self._step_dist(cand[aid], parts, v))
+                else:
+                    k = kf(v)
+                    got = memo.get(k)
+                    if got is None:
+                        n = self._normalized
+                        packed = self._pack(self._step_dist(cand[aid], parts, v))
+                        if len(memo) < MEMO_LIMIT:
+                            memo[k] = (packed, self._normalized - n)
                     else:
-                        t = v
+                        packed = got[0]
+                        if got[1]:
+                            self._normalized += got[1]
+                if len(packed) == 1:
+                    p, keep, bits, upd = packed[0]
+                    t = (c & keep) | bits
                     j = index.get(t)
                     if j is None:
                         j = index[t] = len(states)
-                        states.append(t)
-                        queue.append(j)
+                        if upd:
+                            w = list(v)
+                            for i, x in upd:
+                                w[i] = x
+                            states.append(tuple(w))
+                        else:
+                            states.append(v)
+                        codes.append(t)
+                    row[aid] = ((j, p),)
+                    continue
+                out: dict[int, Fraction] = {}
+                for p, keep, bits, upd in packed:
+                    t = (c & keep) | bits
+                    j = index.get(t)
+                    if j is None:
+                        j = index[t] = len(states)
+                        if upd:
+                            w = list(v)
+                            for i, x in upd:
+                                w[i] = x
+                            states.append(tuple(w))
+                        else:
+                            states.append(v)
+                        codes.append(t)
                     if j in out:
                         out[j] += p
                     else:
                         out[j] = p
-                row[a] = out
-            choices.append(row)
+                row[aid] = tuple(sorted(out.items())) if len(out) > 1 else tuple(out.items())
+            if not row:
+                deadlocks.append(s)
+                row = {0: ((s, one),)}
+            rows.append(row)
+            plan_of.append(plan[0])
+            s += 1
 
         if self._normalized:
             line, total, name = self._normalized_example
@@ -686,14 +825,25 @@ class _Builder:
                 f"{len(deadlocks)} deadlock state(s) (e.g. ({self._name(states[deadlocks[0]])})) "
                 "got a self-loop, as in Storm and PRISM")
 
-        actions = tuple(sorted({a for row in choices for a in row}))
+        used = set()
+        for pl in plans.values():
+            used.update(st[0] for st in pl[1])
+        if deadlocks:
+            used.add(0)
+        if -1 in plan_of or len(used) < len(cand):  # an unremembered plan, or unused ids
+            used = sorted({a for row in rows for a in row})
+        else:
+            used = sorted(used)
+        actions = tuple(cand[a] for a in used)
         aid = {a: i for i, a in enumerate(actions)}
-        transitions = tuple(
-            {aid[a]: tuple(sorted(d.items())) for a, d in row.items()}  # keys unique: by t
-            for row in choices)
+        if len(used) < len(cand):  # renumber the actions (ids stay in name order)
+            ren = {a: i for i, a in enumerate(used)}
+            rows = [{ren[a]: d for a, d in row.items()} for row in rows]
+        transitions = tuple(rows)
+        rows = None
 
         obs, obs_names = observe(states)
-        self.check_observations(states, obs, obs_names, choices, len(inits))
+        self.check_observations(states, obs, obs_names, transitions, len(inits), actions)
         labels = self.labels(states)
         for it in self.m.of(ast.ObservableItem) if kind == "pomdp" else ():
             if it.name in labels or it.name in ("init", "deadlock"):
@@ -704,13 +854,14 @@ class _Builder:
                 labels[it.name] = frozenset(s for s, x in enumerate(vals) if x)
         labels["init"] = frozenset(range(len(inits)))
         labels["deadlock"] = frozenset(deadlocks)
-        rewards = self.rewards(states, choices, aid)
+        rewards = self.rewards(states, transitions, aid)
         n0 = Fraction(1, len(inits))
         return ExplicitPOMDP(
             kind=kind,
             source=self.src,
             variables=tuple(self.vars),
-            valuations=tuple(tuple(int(x) for x in v) for v in states),
+            valuations=tuple(map(tuple, map(functools.partial(map, int), states)))
+            if any(var.is_bool for var in self.vars) else tuple(states),
             actions=actions,
             transitions=transitions,
             observations=tuple(obs),
@@ -776,33 +927,6 @@ class _Builder:
         full = {val: [cmds[i] for i in sorted(ids + others)] for val, ids in buckets.items()}
         return best, full, [cmds[i] for i in others]
 
-    def enabled_commands(self, v) -> list[dict[str, list]]:
-        """Per module, {action: [enabled commands]} in state v (shared: do not change),
-        remembered by the values of the variables the module's guards read."""
-        out = []
-        for cmds, index, mk in zip(self.mod_cmds, self.mod_index, self.mod_keys):
-            if mk is not None:
-                k = mk[0](v)
-                groups = mk[1].get(k)
-                if groups is not None:
-                    out.append(groups)
-                    continue
-            if index is not None:
-                var, full, others = index
-                cmds = full.get(v[var], others)
-            groups: dict[str, list] = {}
-            for c in cmds:
-                g = self._eval(c[1], v, c[0].guard, f"the guard at line {c[0].line}")
-                if g is True:
-                    groups.setdefault(c[0].action, []).append(c)
-                elif g is not False:
-                    raise self.err(f"the guard is not boolean (value {show_value(g)}) in state "
-                                   f"({self._name(v)})", c[0].guard, label="type")
-            out.append(groups)
-            if mk is not None and len(mk[1]) < MEMO_LIMIT:
-                mk[1][k] = groups
-        return out
-
     # -------------------------------------------------------------- observations
 
     def observation_function(self, kind: str):
@@ -859,15 +983,17 @@ class _Builder:
 
         return observe
 
-    def check_observations(self, states, obs, names, choices, n_init) -> None:
+    def check_observations(self, states, obs, names, transitions, n_init, actions) -> None:
         first: dict[int, int] = {}
         for s, z in enumerate(obs):
             if z not in first:
                 first[z] = s
                 continue
             t = first[z]
-            a, b = set(choices[t]), set(choices[s])
-            if a != b:
+            if transitions[t].keys() != transitions[s].keys():
+                a = {actions[i] for i in transitions[t]}
+                b = {actions[i] for i in transitions[s]}
+
                 def show(x):
                     return "{" + ", ".join(f"[{y}]" for y in sorted(x)) + "}"
                 raise self.err(
@@ -907,7 +1033,7 @@ class _Builder:
             out[lab.name] = frozenset(sel)
         return out
 
-    def rewards(self, states, choices, aid) -> tuple[RewardStructure, ...]:
+    def rewards(self, states, transitions, aid) -> tuple[RewardStructure, ...]:
         out = []
         names = set()
         for rw in self.m.of(ast.Rewards):
@@ -929,13 +1055,13 @@ class _Builder:
                     total += f(v)
                 state_r.append(fr.get(total) or fr.setdefault(total, Fraction(total)))
                 row: dict[int, Fraction] = {}
-                here = choices[s]
+                here = transitions[s]
                 for it, f in tr_items:
-                    if it.action not in here:
+                    a = aid.get(it.action)
+                    if a is None or a not in here:
                         continue
                     x = f(v)
                     if x is not None:
-                        a = aid[it.action]
                         row[a] = row.get(a, 0) + x
                 act_r.append({a: fr.get(x) or fr.setdefault(x, Fraction(x))
                               for a, x in row.items()})
