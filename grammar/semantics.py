@@ -56,6 +56,7 @@ from __future__ import annotations
 
 import functools
 import itertools
+import operator
 import re
 import time
 from dataclasses import replace
@@ -70,6 +71,7 @@ from .parser import parse_model, parse_model_file, source_context
 MAX_INIT_COMBINATIONS = 1_000_000
 _ZERO, _ONE = Fraction(0), Fraction(1)
 _NOKEY = object()
+_first = operator.itemgetter(0)
 # Per module (enabled commands), command (distribution), synchronised product and reward
 # item: at most this many results are remembered by the values of the variables they read
 # (then the builder just computes). PRISM modules read few variables each, so a model of 10^5
@@ -732,6 +734,12 @@ class _Builder:
         cand = [""] + all_actions  # candidate action ids: sorted names ("" first)
         users = {a: [i for i, al in enumerate(self.alphabets) if a in al] for a in all_actions}
         plans: dict[tuple, tuple] = {}  # ids of the modules' enabled groups -> plan
+        # the plan by the values of the variables any guard reads (one look-up per state
+        # instead of one per module)
+        plan_by_key: dict = {}
+        greads = (None if any(mk is None for mk in self.mod_keys) else
+                  _union([c[0].guard for cmds in self.mod_cmds for c in cmds], self.cc))
+        gk = None if greads is None else state_key(greads)
         self._step_memos = {}
         progress = self.progress
         t0 = time.monotonic()
@@ -746,15 +754,23 @@ class _Builder:
                 t_next = t + PROGRESS_EVERY
             v = states[s]
             c = codes[s]
-            enabled, stable = self._enabled(v)
-            if stable:
-                sig = tuple(map(id, enabled))
-                plan = plans.get(sig)
-                if plan is None:
-                    plan = plans[sig] = (len(plans), self._plan(enabled, users, all_actions),
-                                         enabled)
-            else:  # a memo is full: this plan is not remembered
-                plan = (-1, self._plan(enabled, users, all_actions), enabled)
+            if gk is not None:
+                k = gk(v)
+                plan = plan_by_key.get(k)
+            else:
+                plan = None
+            if plan is None:
+                enabled, stable = self._enabled(v)
+                if stable:
+                    sig = tuple(map(id, enabled))
+                    plan = plans.get(sig)
+                    if plan is None:
+                        plan = plans[sig] = (len(plans), self._plan(enabled, users, all_actions),
+                                             enabled)
+                    if gk is not None and len(plan_by_key) < MEMO_LIMIT:
+                        plan_by_key[k] = plan
+                else:  # a memo is full: this plan is not remembered
+                    plan = (-1, self._plan(enabled, users, all_actions), enabled)
             row: dict[int, tuple] = {}
             for aid, parts, kf, memo, errf in plan[1]:
                 if errf is not None:
@@ -807,7 +823,11 @@ class _Builder:
                         out[j] += p
                     else:
                         out[j] = p
-                row[aid] = tuple(sorted(out.items())) if len(out) > 1 else tuple(out.items())
+                if len(out) == 2:
+                    x, y = out.items()
+                    row[aid] = (x, y) if x[0] < y[0] else (y, x)
+                else:
+                    row[aid] = tuple(sorted(out.items(), key=_first)) if out else ()
             if not row:
                 deadlocks.append(s)
                 row = {0: ((s, one),)}
@@ -854,7 +874,7 @@ class _Builder:
                 labels[it.name] = frozenset(s for s, x in enumerate(vals) if x)
         labels["init"] = frozenset(range(len(inits)))
         labels["deadlock"] = frozenset(deadlocks)
-        rewards = self.rewards(states, transitions, aid)
+        rewards = self.rewards(states, transitions, aid, plan_of)
         n0 = Fraction(1, len(inits))
         return ExplicitPOMDP(
             kind=kind,
@@ -1033,7 +1053,9 @@ class _Builder:
             out[lab.name] = frozenset(sel)
         return out
 
-    def rewards(self, states, transitions, aid) -> tuple[RewardStructure, ...]:
+    def rewards(self, states, transitions, aid, plan_of) -> tuple[RewardStructure, ...]:
+        """The reward structures; a state's rewards are remembered by its plan (which
+        fixes its actions) and the values of the variables the items read."""
         out = []
         names = set()
         for rw in self.m.of(ast.Rewards):
@@ -1043,28 +1065,41 @@ class _Builder:
             names.add(rw.name)
             items = [(it, self._reward_item(it)) for it in rw.items]
             st_items = [x for x in items if x[0].action is None]
-            tr_items = [x for x in items if x[0].action is not None]
+            tr_items = [(it, f, aid.get(it.action)) for it, f in items if it.action is not None]
+            reads = _union([e for it in rw.items for e in (it.guard, it.value)], self.cc)
+            kf = None if reads is None else state_key(reads)
+            memo: dict = {}
             state_r = []
             act_r = []
             fr: dict = {}  # one Fraction per distinct value
             # sums stay ints while the values are (Fraction arithmetic is the slow part
             # of building large models); Fraction(total) at the end
             for s, v in enumerate(states):
+                pl = plan_of[s]
+                if kf is not None and pl >= 0:
+                    k = (pl, kf(v))
+                    got = memo.get(k)
+                    if got is not None:
+                        state_r.append(got[0])
+                        act_r.append(got[1])
+                        continue
                 total = 0
                 for it, f in st_items:
                     total += f(v)
-                state_r.append(fr.get(total) or fr.setdefault(total, Fraction(total)))
+                sr = fr.get(total) or fr.setdefault(total, Fraction(total))
                 row: dict[int, Fraction] = {}
                 here = transitions[s]
-                for it, f in tr_items:
-                    a = aid.get(it.action)
+                for it, f, a in tr_items:
                     if a is None or a not in here:
                         continue
                     x = f(v)
                     if x is not None:
                         row[a] = row.get(a, 0) + x
-                act_r.append({a: fr.get(x) or fr.setdefault(x, Fraction(x))
-                              for a, x in row.items()})
+                ar = {a: fr.get(x) or fr.setdefault(x, Fraction(x)) for a, x in row.items()}
+                state_r.append(sr)
+                act_r.append(ar)
+                if kf is not None and pl >= 0 and len(memo) < MEMO_LIMIT:
+                    memo[k] = (sr, ar)
             out.append(RewardStructure(rw.name, tuple(state_r), tuple(act_r)))
         return tuple(out)
 
