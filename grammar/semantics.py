@@ -805,6 +805,39 @@ class _Builder:
                         codes.append(t)
                     row[aid] = ((j, p),)
                     continue
+                if len(packed) == 2:  # the commonest case, without a dict or a sort
+                    (p, keep, bits, upd), (p2, keep2, bits2, upd2) = packed
+                    t = (c & keep) | bits
+                    j = index.get(t)
+                    if j is None:
+                        j = index[t] = len(states)
+                        if upd:
+                            w = list(v)
+                            for i, x in upd:
+                                w[i] = x
+                            states.append(tuple(w))
+                        else:
+                            states.append(v)
+                        codes.append(t)
+                    t = (c & keep2) | bits2
+                    j2 = index.get(t)
+                    if j2 is None:
+                        j2 = index[t] = len(states)
+                        if upd2:
+                            w = list(v)
+                            for i, x in upd2:
+                                w[i] = x
+                            states.append(tuple(w))
+                        else:
+                            states.append(v)
+                        codes.append(t)
+                    if j < j2:
+                        row[aid] = ((j, p), (j2, p2))
+                    elif j2 < j:
+                        row[aid] = ((j2, p2), (j, p))
+                    else:
+                        row[aid] = ((j, p + p2),)
+                    continue
                 out: dict[int, Fraction] = {}
                 for p, keep, bits, upd in packed:
                     t = (c & keep) | bits
@@ -823,11 +856,7 @@ class _Builder:
                         out[j] += p
                     else:
                         out[j] = p
-                if len(out) == 2:
-                    x, y = out.items()
-                    row[aid] = (x, y) if x[0] < y[0] else (y, x)
-                else:
-                    row[aid] = tuple(sorted(out.items(), key=_first)) if out else ()
+                row[aid] = tuple(sorted(out.items(), key=_first))
             if not row:
                 deadlocks.append(s)
                 row = {0: ((s, one),)}
@@ -863,7 +892,8 @@ class _Builder:
         rows = None
 
         obs, obs_names = observe(states)
-        self.check_observations(states, obs, obs_names, transitions, len(inits), actions)
+        self.check_observations(states, obs, obs_names, transitions, len(inits), actions,
+                                plan_of)
         labels = self.labels(states)
         for it in self.m.of(ast.ObservableItem) if kind == "pomdp" else ():
             if it.name in labels or it.name in ("init", "deadlock"):
@@ -981,11 +1011,22 @@ class _Builder:
                 names.add(it.name)
                 exprs.append((it, self.cc.function(it.expr)))
 
+        reads = _union([it.expr for it, _ in exprs], self.cc)
+        # the observation by the values of the variables it reads (at most MEMO_LIMIT)
+        okey = None if reads is None else state_key(tuple(sorted(set(idx) | set(reads))))
+
         def observe(states):
             ids: dict[tuple, int] = {}
             names: list[str] = []
             obs = []
+            memo: dict = {}
             for v in states:
+                if okey is not None:
+                    k = okey(v)
+                    z = memo.get(k)
+                    if z is not None:
+                        obs.append(z)
+                        continue
                 key = tuple(v[i] for i in idx)
                 vals = []
                 for it, f in exprs:
@@ -999,17 +1040,23 @@ class _Builder:
                     parts += [f"{it.name}={show_value(x)}" for (it, _), x in zip(exprs, vals)]
                     names.append(",".join(parts) if parts else "(none)")
                 obs.append(z)
+                if okey is not None and len(memo) < MEMO_LIMIT:
+                    memo[k] = z
             return obs, names
 
         return observe
 
-    def check_observations(self, states, obs, names, transitions, n_init, actions) -> None:
+    def check_observations(self, states, obs, names, transitions, n_init, actions,
+                           plan_of) -> None:
         first: dict[int, int] = {}
         for s, z in enumerate(obs):
-            if z not in first:
+            t = first.get(z)
+            if t is None:
                 first[z] = s
                 continue
-            t = first[z]
+            p = plan_of[s]
+            if p >= 0 and p == plan_of[t]:  # one plan, one set of actions
+                continue
             if transitions[t].keys() != transitions[s].keys():
                 a = {actions[i] for i in transitions[t]}
                 b = {actions[i] for i in transitions[s]}
