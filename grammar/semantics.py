@@ -54,7 +54,6 @@ computation.
 
 from __future__ import annotations
 
-import functools
 import itertools
 import operator
 import re
@@ -619,6 +618,20 @@ class _Builder:
                     stable = False
         return out, stable
 
+    def _plan_entry(self, number: int, enabled, users, all_actions) -> tuple:
+        """(number, steps (``_plan``), enabled, key of all steps' distributions or None,
+        their memo): the state loop's record of one situation (number -1: not kept)."""
+        steps = self._plan(enabled, users, all_actions)
+        reads: set[int] | None = set()
+        for st in steps:
+            if st[4] is not None or any(c[5] is None for c in st[1]):
+                reads = None
+                break
+            for c in st[1]:
+                reads.update(c[5])
+        key = None if reads is None or number < 0 else state_key(tuple(sorted(reads)))
+        return (number, steps, enabled, key, {})
+
     def _plan(self, enabled, users, all_actions) -> tuple:
         """What a state with these enabled commands does, in order: per choice (candidate
         action id, the synchronising commands, the key of their joint distribution, its
@@ -726,6 +739,30 @@ class _Builder:
             index[c] = len(states)
             states.append(v)
             codes.append(c)
+        # ivals[s]: states[s] with bools as 0/1 (the valuations), built with the state
+        ivals = [tuple(map(int, v)) for v in inits] if any(x.is_bool for x in self.vars) \
+            else None
+
+        def add(t, v, s, upd) -> int:
+            """Intern the new state of code t: v (the state s) with the updates upd."""
+            j = index[t] = len(states)
+            if upd:
+                w = list(v)
+                for i, x in upd:
+                    w[i] = x
+                states.append(tuple(w))
+                if ivals is not None:
+                    w = list(ivals[s])
+                    for i, x in upd:
+                        w[i] = int(x)
+                    ivals.append(tuple(w))
+            else:
+                states.append(v)
+                if ivals is not None:
+                    ivals.append(ivals[s])
+            codes.append(t)
+            return j
+
         # rows[s]: {candidate action id: ((successor, probability), ...) sorted}
         rows: list[dict[int, tuple]] = []
         plan_of: list[int] = []  # per state: the number of its plan (same plan, same actions)
@@ -765,44 +802,56 @@ class _Builder:
                     sig = tuple(map(id, enabled))
                     plan = plans.get(sig)
                     if plan is None:
-                        plan = plans[sig] = (len(plans), self._plan(enabled, users, all_actions),
-                                             enabled)
+                        plan = plans[sig] = self._plan_entry(len(plans), enabled, users,
+                                                             all_actions)
                     if gk is not None and len(plan_by_key) < MEMO_LIMIT:
                         plan_by_key[k] = plan
                 else:  # a memo is full: this plan is not remembered
-                    plan = (-1, self._plan(enabled, users, all_actions), enabled)
-            row: dict[int, tuple] = {}
-            for aid, parts, kf, memo, errf in plan[1]:
-                if errf is not None:
-                    raise errf(v)
-                if kf is None:
-                    packed = self._pack(self._step_dist(cand[aid], parts, v))
-                else:
-                    k = kf(v)
-                    got = memo.get(k)
-                    if got is None:
-                        n = self._normalized
+                    plan = self._plan_entry(-1, enabled, users, all_actions)
+            # the packed distributions of the state's choices: by the values of the
+            # variables all of them read (one look-up), else choice by choice
+            pkf = plan[3]
+            if pkf is not None:
+                pk = pkf(v)
+                got = plan[4].get(pk)
+                if got is not None:
+                    if got[1]:
+                        self._normalized += got[1]
+                    got = got[0]
+            else:
+                got = None
+            if got is None:
+                n0 = self._normalized
+                got = []
+                for aid, parts, kf, memo, errf in plan[1]:
+                    if errf is not None:
+                        raise errf(v)
+                    if kf is None:
                         packed = self._pack(self._step_dist(cand[aid], parts, v))
-                        if len(memo) < MEMO_LIMIT:
-                            memo[k] = (packed, self._normalized - n)
                     else:
-                        packed = got[0]
-                        if got[1]:
-                            self._normalized += got[1]
+                        k = kf(v)
+                        hit = memo.get(k)
+                        if hit is None:
+                            n = self._normalized
+                            packed = self._pack(self._step_dist(cand[aid], parts, v))
+                            if len(memo) < MEMO_LIMIT:
+                                memo[k] = (packed, self._normalized - n)
+                        else:
+                            packed = hit[0]
+                            if hit[1]:
+                                self._normalized += hit[1]
+                    got.append((aid, packed))
+                got = tuple(got)
+                if pkf is not None and len(plan[4]) < MEMO_LIMIT:
+                    plan[4][pk] = (got, self._normalized - n0)
+            row: dict[int, tuple] = {}
+            for aid, packed in got:
                 if len(packed) == 1:
                     p, keep, bits, upd = packed[0]
                     t = (c & keep) | bits
                     j = index.get(t)
                     if j is None:
-                        j = index[t] = len(states)
-                        if upd:
-                            w = list(v)
-                            for i, x in upd:
-                                w[i] = x
-                            states.append(tuple(w))
-                        else:
-                            states.append(v)
-                        codes.append(t)
+                        j = add(t, v, s, upd)
                     row[aid] = ((j, p),)
                     continue
                 if len(packed) == 2:  # the commonest case, without a dict or a sort
@@ -810,27 +859,11 @@ class _Builder:
                     t = (c & keep) | bits
                     j = index.get(t)
                     if j is None:
-                        j = index[t] = len(states)
-                        if upd:
-                            w = list(v)
-                            for i, x in upd:
-                                w[i] = x
-                            states.append(tuple(w))
-                        else:
-                            states.append(v)
-                        codes.append(t)
+                        j = add(t, v, s, upd)
                     t = (c & keep2) | bits2
                     j2 = index.get(t)
                     if j2 is None:
-                        j2 = index[t] = len(states)
-                        if upd2:
-                            w = list(v)
-                            for i, x in upd2:
-                                w[i] = x
-                            states.append(tuple(w))
-                        else:
-                            states.append(v)
-                        codes.append(t)
+                        j2 = add(t, v, s, upd2)
                     if j < j2:
                         row[aid] = ((j, p), (j2, p2))
                     elif j2 < j:
@@ -843,15 +876,7 @@ class _Builder:
                     t = (c & keep) | bits
                     j = index.get(t)
                     if j is None:
-                        j = index[t] = len(states)
-                        if upd:
-                            w = list(v)
-                            for i, x in upd:
-                                w[i] = x
-                            states.append(tuple(w))
-                        else:
-                            states.append(v)
-                        codes.append(t)
+                        j = add(t, v, s, upd)
                     if j in out:
                         out[j] += p
                     else:
@@ -910,8 +935,7 @@ class _Builder:
             kind=kind,
             source=self.src,
             variables=tuple(self.vars),
-            valuations=tuple(map(tuple, map(functools.partial(map, int), states)))
-            if any(var.is_bool for var in self.vars) else tuple(states),
+            valuations=tuple(states if ivals is None else ivals),
             actions=actions,
             transitions=transitions,
             observations=tuple(obs),
@@ -1091,7 +1115,10 @@ class _Builder:
             f = self.cc.function(lab.expr)
             sel = []
             for s, v in enumerate(states):
-                r = self._eval(f, v, lab.expr, f'label "{lab.name}"')
+                try:
+                    r = f(v)
+                except (EvalError, TypeError):  # again, for the positioned message
+                    r = self._eval(f, v, lab.expr, f'label "{lab.name}"')
                 if type(r) is not bool:
                     raise self.err(f'label "{lab.name}" is not boolean (value {show_value(r)}) in '
                                    f"state ({self._name(v)})", lab.expr, label="type")
