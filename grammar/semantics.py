@@ -691,26 +691,28 @@ class _Builder:
         if len(parts) == 1:
             c = parts[0]
             return self._dist(c[0], c[2], v)
+        # exact products kept as (numerator, denominator) pairs and reduced once at the
+        # end (one gcd per branch instead of one Fraction product per factor)
         dist = None
         for c in parts:
             d = self.command_dist(c, v)
             if dist is None:
-                dist = d
+                dist = [(p.numerator, p.denominator, u) for p, u in d]
                 continue
+            d2 = [(p.numerator, p.denominator, u2, {i for i, _ in u2}) for p, u2 in d]
             new = []
-            for p1, u1 in dist:
+            for n1, e1, u1 in dist:
                 vars1 = {i for i, _ in u1}
-                for p2, u2 in d:
-                    clash = [i for i, _ in u2 if i in vars1]
-                    if clash:
+                for n2, e2, u2, s2 in d2:
+                    if not vars1.isdisjoint(s2):
+                        clash = [i for i, _ in u2 if i in vars1]
                         raise self.err(
                             f"two modules synchronising on [{a}] both update "
                             f"{self.vars[clash[0]].name} in state ({self._name(v)})",
                             c[0], label="sync-conflict")
-                    p = p2 if p1 is _ONE else (p1 if p2 is _ONE else p1 * p2)
-                    new.append((p, u1 + u2))
+                    new.append((n1 * n2, e1 * e2, u1 + u2))
             dist = new
-        return dist
+        return [(_ONE if n == e else Fraction(n, e), u) for n, e, u in dist]
 
     # -------------------------------------------------------------- the build
 
