@@ -610,6 +610,11 @@ class _Builder:
                 elif g is not False:
                     raise self.err(f"the guard is not boolean (value {show_value(g)}) in state "
                                    f"({self._name(v)})", c[0].guard, label="type")
+            # one object per distinct set of enabled commands, so that situations that
+            # enable the same commands share a plan (crypt6: 22 406 plans without this)
+            if len(self._groups) < MEMO_LIMIT:
+                gkey = tuple((a, tuple(map(id, lst))) for a, lst in groups.items())
+                groups = self._groups.setdefault(gkey, groups)
             out.append(groups)
             if mk is not None:
                 if len(mk[1]) < MEMO_LIMIT:
@@ -780,6 +785,7 @@ class _Builder:
                   _union([c[0].guard for cmds in self.mod_cmds for c in cmds], self.cc))
         gk = None if greads is None else state_key(greads)
         self._step_memos = {}
+        self._groups: dict[tuple, dict] = {}
         progress = self.progress
         t0 = time.monotonic()
         t_next = t0 + PROGRESS_EVERY
