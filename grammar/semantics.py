@@ -47,9 +47,16 @@ The language semantics, decided here and checked with a positioned :class:`Model
 Speed: a module's enabled commands, a command's distribution, a synchronised product and
 a reward item are remembered by the values of the variables they read (``MEMO_LIMIT``):
 PRISM modules read few variables, so large models have far fewer local situations than
-states (PAYNT's rocks-4-20 and rocks-16, crypt6: 2–3× faster). Errors are never
-remembered, so the first failing state and its message are those of the plain
-computation.
+states. The state loop (session 10) goes further: a *plan* (one per distinct combination
+of the modules' enabled commands) lists a state's choices and remembers all of their
+distributions by the values they read together, so a state costs one look-up for its
+plan (by the values every guard reads) and one for its distributions; states are
+interned by packed integer codes (a successor is ``(code & keep) | bits``), rows are built
+sorted in the loop, and observations and rewards are remembered by plan and read values.
+Errors are never remembered, so the first failing state and its message are those of the
+plain computation. Measured (CPU s, min of 3 in one process, 2 shared cores): PAYNT
+rocks-4-20 11 -> 2.4 (Storm 2.6 with the same options), crypt6 0.55 -> 0.27 (Storm
+0.16); the 56 external PRISM models build identically (hashes of every part).
 """
 
 from __future__ import annotations
