@@ -807,8 +807,12 @@ class _Builder:
             v = states[s]
             c = codes[s]
             if gk is not None:
-                k = gk(v)
-                plan = plan_by_key.get(k)
+                if s == 4096 and len(plan_by_key) > 2048:  # mostly misses: not worth it
+                    gk = None
+                    plan = None
+                else:
+                    k = gk(v)
+                    plan = plan_by_key.get(k)
             else:
                 plan = None
             if plan is None:
