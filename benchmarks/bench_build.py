@@ -117,6 +117,7 @@ def storm_build(path: Path, constants: str, repeat: int) -> str:
 
 
 def bench_prism(repeat: int, storm: bool = False):
+    from surecost.grammar.explicit import gc_paused
     from surecost.grammar.semantics import build_file
 
     golden = json.loads((REPO / "tests" / "golden" / "storm_counts.json").read_text())["models"]
@@ -131,7 +132,12 @@ def bench_prism(repeat: int, storm: bool = False):
         walls, cpus = [], []
         m = None
         for _ in range(repeat):
-            m, w, c = timed(lambda: build_file(EXTERNAL / rel, consts))
+            m = None  # free the previous run's model before this one
+            # as load_model runs it: with the cyclic GC paused from the parse on (else the
+            # parse of every run after the first paid a full collection over the previous
+            # run's model, about 1 s for rocks-4-20)
+            with gc_paused():
+                m, w, c = timed(lambda: build_file(EXTERNAL / rel, consts))
             walls.append(w), cpus.append(c)
         same = (m.n_states, m.n_choices, m.n_observations) == (
             gold["states"], gold["choices"], gold["observations"])

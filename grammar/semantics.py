@@ -54,9 +54,11 @@ plan (by the values every guard reads) and one for its distributions; states are
 interned by packed integer codes (a successor is ``(code & keep) | bits``), rows are built
 sorted in the loop, and observations and rewards are remembered by plan and read values.
 Errors are never remembered, so the first failing state and its message are those of the
-plain computation. Measured (CPU s, min of 3 in one process, 2 shared cores): PAYNT
-rocks-4-20 11 -> 2.4 (Storm 2.6 with the same options), crypt6 0.55 -> 0.27 (Storm
-0.16); the 56 external PRISM models build identically (hashes of every part).
+plain computation. Measured in session 10 (CPU s, 2 cores shared with other jobs): PAYNT
+rocks-4-20 13.3 -> 3.8 (``load_model`` in fresh processes, old/new/new/old, medians of
+6, machine loaded; about 2.4 when quiet), peak memory 938 -> 542 MB; crypt6 0.61 -> 0.35.
+``bench_build.py --storm``: rocks-4-20 2.84 against Storm's 3.70, crypt6 0.26 against
+0.21. The 56 external PRISM models build identically (hashes of every part).
 """
 
 from __future__ import annotations
