@@ -47,17 +47,26 @@ The language semantics, decided here and checked with a positioned :class:`Model
 Speed: a module's enabled commands, a command's distribution, a synchronised product and
 a reward item are remembered by the values of the variables they read (``MEMO_LIMIT``):
 PRISM modules read few variables, so large models have far fewer local situations than
-states (PAYNT's rocks-4-20 and rocks-16, crypt6: 2–3× faster). Errors are never
-remembered, so the first failing state and its message are those of the plain
-computation.
+states. The state loop (session 10) goes further: a *plan* (one per distinct combination
+of the modules' enabled commands) lists a state's choices and remembers all of their
+distributions by the values they read together, so a state costs one look-up for its
+plan (by the values every guard reads) and one for its distributions; states are
+interned by packed integer codes (a successor is ``(code & keep) | bits``), rows are built
+sorted in the loop, and observations and rewards are remembered by plan and read values.
+Errors are never remembered, so the first failing state and its message are those of the
+plain computation. Measured in session 10 (CPU s, 2 cores shared with other jobs): PAYNT
+rocks-4-20 13.3 -> 3.8 (``load_model`` in fresh processes, old/new/new/old, medians of
+6, machine loaded; about 2.4 when quiet), peak memory 938 -> 542 MB; crypt6 0.61 -> 0.35.
+``bench_build.py --storm``: rocks-4-20 2.84 against Storm's 3.70, crypt6 0.26 against
+0.21. The 56 external PRISM models build identically (hashes of every part).
 """
 
 from __future__ import annotations
 
 import itertools
+import operator
 import re
 import time
-from collections import deque
 from dataclasses import replace
 from fractions import Fraction
 
@@ -70,6 +79,7 @@ from .parser import parse_model, parse_model_file, source_context
 MAX_INIT_COMBINATIONS = 1_000_000
 _ZERO, _ONE = Fraction(0), Fraction(1)
 _NOKEY = object()
+_first = operator.itemgetter(0)
 # Per module (enabled commands), command (distribution), synchronised product and reward
 # item: at most this many results are remembered by the values of the variables they read
 # (then the builder just computes). PRISM modules read few variables each, so a model of 10^5
@@ -406,7 +416,6 @@ class _Builder:
         self.mod_index = []  # per module: None or (variable index, {value: cmds}, other cmds)
         # per module: None or (key, memo): its enabled commands by the values its guards read
         self.mod_keys = []
-        self.sync_memo: dict = {}  # (action, (command, key) of each part) -> product
         self.alphabets = []
         for mod in mods:
             cmds = []
@@ -433,7 +442,7 @@ class _Builder:
                 reads = _union([u.prob for u in c.updates if u.prob is not None]
                                + [a.expr for u in c.updates for a in u.assigns], cc)
                 cmds.append((c, cc.function(c.guard), tuple(branches),
-                             None if reads is None else state_key(reads), {}))
+                             None if reads is None else state_key(reads), {}, reads))
                 if c.action:
                     alpha.add(c.action)
             self.mod_cmds.append(cmds)
@@ -553,6 +562,172 @@ class _Builder:
                 v.append(self._check_value(var, val, f"the initial value of {var.name}", d.init, None))
         return [tuple(v)]
 
+    # -------------------------------------------------------------- the state loop's parts
+
+    def _packing(self) -> None:
+        """Bit fields of the packed state codes: variable i holds ``value - lo`` in
+        ``(hi - lo).bit_length()`` bits from ``_offs[i]`` (a bool: one bit). Every
+        valuation the builder keeps is in range (``_check_value``), so codes and
+        valuations correspond one to one."""
+        self._offs, self._masks, self._lows = [], [], []
+        off = 0
+        for var in self.vars:
+            w = (var.hi - var.lo).bit_length()
+            self._offs.append(off)
+            self._masks.append(((1 << w) - 1) << off)
+            self._lows.append(var.lo)
+            off += w
+        self._all = (1 << off) - 1
+
+    def _pack(self, dist) -> tuple:
+        """``dist`` ([(p, ((idx, value), ...)), ...]) as ((p, keep, bits, updates), ...):
+        a successor's code is ``(code & keep) | bits``."""
+        offs, masks, lows, full = self._offs, self._masks, self._lows, self._all
+        out = []
+        for p, upd in dist:
+            m = b = 0
+            for i, x in upd:
+                m |= masks[i]
+                b |= (x - lows[i]) << offs[i]
+            out.append((p, full & ~m, b, upd))
+        return tuple(out)
+
+    def _enabled(self, v) -> tuple[list[dict[str, list]], bool]:
+        """Per module, {action: [enabled commands]} in state v (shared: do not change),
+        remembered by the values of the variables the module's guards read; and whether
+        every module's groups came from (or went into) its memo, so that their identities
+        name the situation (``_plan``)."""
+        out = []
+        stable = True
+        for cmds, index, mk in zip(self.mod_cmds, self.mod_index, self.mod_keys):
+            if mk is not None:
+                k = mk[0](v)
+                groups = mk[1].get(k)
+                if groups is not None:
+                    out.append(groups)
+                    continue
+            else:
+                stable = False
+            if index is not None:
+                var, full, others = index
+                cmds = full.get(v[var], others)
+            groups = {}
+            for c in cmds:
+                g = self._eval(c[1], v, c[0].guard, f"the guard at line {c[0].line}")
+                if g is True:
+                    groups.setdefault(c[0].action, []).append(c)
+                elif g is not False:
+                    raise self.err(f"the guard is not boolean (value {show_value(g)}) in state "
+                                   f"({self._name(v)})", c[0].guard, label="type")
+            # one object per distinct set of enabled commands, so that situations that
+            # enable the same commands share a plan (crypt6: 22 406 plans without this)
+            if len(self._groups) < MEMO_LIMIT:
+                gkey = tuple((a, tuple(map(id, lst))) for a, lst in groups.items())
+                groups = self._groups.setdefault(gkey, groups)
+            out.append(groups)
+            if mk is not None:
+                if len(mk[1]) < MEMO_LIMIT:
+                    mk[1][k] = groups
+                else:
+                    stable = False
+        return out, stable
+
+    def _plan_entry(self, number: int, enabled, users, all_actions) -> tuple:
+        """(number, steps (``_plan``), enabled, key of all steps' distributions or None,
+        their memo): the state loop's record of one situation (number -1: not kept)."""
+        steps = self._plan(enabled, users, all_actions)
+        reads: set[int] | None = set()
+        for st in steps:
+            if st[4] is not None or any(c[5] is None for c in st[1]):
+                reads = None
+                break
+            for c in st[1]:
+                reads.update(c[5])
+        key = None if reads is None or number < 0 else state_key(tuple(sorted(reads)))
+        return (number, steps, enabled, key, {})
+
+    def _plan(self, enabled, users, all_actions) -> tuple:
+        """What a state with these enabled commands does, in order: per choice (candidate
+        action id, the synchronising commands, the key of their joint distribution, its
+        memo, None), or a last step (..., error) that raises the error the state loop
+        would meet there (two unlabelled commands, two [a] commands of one module)."""
+        steps = []
+        unl = [(m, c) for m, lst in enumerate(enabled) for c in lst.get("", ())]
+        if len(unl) > 1:
+            (_, c1), (_, c2) = unl[0], unl[1]
+
+            def err(v):
+                return self.err(f"two unlabelled commands (lines {c1[0].line} and "
+                                f"{c2[0].line}) are enabled in state ({self._name(v)}); a "
+                                "POMDP needs one distribution per action: give them different "
+                                "action labels", c2[0], label="nondeterminism")
+            return ((None, None, None, None, err),)
+        if unl:
+            steps.append(self._step(0, "", [unl[0][1]]))
+        for ai, a in enumerate(all_actions, 1):
+            parts = []
+            for mi in users[a]:
+                lst = enabled[mi].get(a)
+                if not lst:
+                    parts = None
+                    break
+                if len(lst) > 1:
+                    def err(v, a=a, lst=lst):
+                        return self.err(
+                            f"two [{a}] commands of one module (lines {lst[0][0].line} and "
+                            f"{lst[1][0].line}) are enabled in state ({self._name(v)}); a POMDP "
+                            "needs one distribution per action label (Storm refuses this too)",
+                            lst[1][0], label="nondeterminism")
+                    steps.append((None, None, None, None, err))
+                    return tuple(steps)
+                parts.append(lst[0])
+            if parts is not None:
+                steps.append(self._step(ai, a, parts))
+        return tuple(steps)
+
+    def _step(self, aid: int, a: str, parts: list) -> tuple:
+        """A plan's choice: its memo (shared by every plan with these commands) is keyed
+        by the values of the variables the commands' probabilities and updates read."""
+        key = (a, tuple(map(id, parts)))
+        memo = self._step_memos.get(key)
+        if memo is None:
+            memo = self._step_memos[key] = {}
+        if len(parts) == 1:
+            kf = parts[0][3]
+        elif any(c[5] is None for c in parts):
+            kf = None
+        else:
+            kf = state_key(tuple(sorted(set().union(*(c[5] for c in parts)))))
+        return (aid, tuple(parts), kf, memo, None)
+
+    def _step_dist(self, a: str, parts, v) -> list[tuple[Fraction, tuple]]:
+        """The joint distribution of the synchronising commands ``parts`` in ``v``."""
+        if len(parts) == 1:
+            c = parts[0]
+            return self._dist(c[0], c[2], v)
+        # exact products kept as (numerator, denominator) pairs and reduced once at the
+        # end (one gcd per branch instead of one Fraction product per factor)
+        dist = None
+        for c in parts:
+            d = self.command_dist(c, v)
+            if dist is None:
+                dist = [(p.numerator, p.denominator, u) for p, u in d]
+                continue
+            d2 = [(p.numerator, p.denominator, u2, {i for i, _ in u2}) for p, u2 in d]
+            new = []
+            for n1, e1, u1 in dist:
+                vars1 = {i for i, _ in u1}
+                for n2, e2, u2, s2 in d2:
+                    if not vars1.isdisjoint(s2):
+                        clash = [i for i, _ in u2 if i in vars1]
+                        raise self.err(
+                            f"two modules synchronising on [{a}] both update "
+                            f"{self.vars[clash[0]].name} in state ({self._name(v)})",
+                            c[0], label="sync-conflict")
+                    new.append((n1 * n2, e1 * e2, u1 + u2))
+            dist = new
+        return [(_ONE if n == e else Fraction(n, e), u) for n, e, u in dist]
+
     # -------------------------------------------------------------- the build
 
     def build(self) -> ExplicitPOMDP:
@@ -566,115 +741,174 @@ class _Builder:
         self._normalized = 0
         inits = self.initial_states()
 
-        index: dict[tuple, int] = {}
+        # States are interned by a packed integer code (each variable's value minus its
+        # lower bound in a bit field, ``_packing``): a successor's code is the current
+        # code with the updated fields replaced, ``(code & keep) | bits``, so the lookup
+        # of a known state builds no tuple; a new state's tuple is built once.
+        self._packing()
+        offs, lows = self._offs, self._lows
+        index: dict[int, int] = {}
         states: list[tuple] = []
+        codes: list[int] = []
         for v in inits:
-            index[v] = len(states)
+            c = sum((x - lo) << o for x, lo, o in zip(v, lows, offs))
+            index[c] = len(states)
             states.append(v)
-        choices: list[dict[str, dict[int, Fraction]]] = []
+            codes.append(c)
+        # ivals[s]: states[s] with bools as 0/1 (the valuations), built with the state
+        ivals = [tuple(map(int, v)) for v in inits] if any(x.is_bool for x in self.vars) \
+            else None
+
+        def add(t, v, s, upd) -> int:
+            """Intern the new state of code t: v (the state s) with the updates upd."""
+            j = index[t] = len(states)
+            if upd:
+                w = list(v)
+                for i, x in upd:
+                    w[i] = x
+                states.append(tuple(w))
+                if ivals is not None:
+                    w = list(ivals[s])
+                    for i, x in upd:
+                        w[i] = int(x)
+                    ivals.append(tuple(w))
+            else:
+                states.append(v)
+                if ivals is not None:
+                    ivals.append(ivals[s])
+            codes.append(t)
+            return j
+
+        # rows[s]: {candidate action id: ((successor, probability), ...) sorted}
+        rows: list[dict[int, tuple]] = []
+        plan_of: list[int] = []  # per state: the number of its plan (same plan, same actions)
         deadlocks = []
-        queue = deque(range(len(states)))
         all_actions = sorted(set().union(*self.alphabets))
+        cand = [""] + all_actions  # candidate action ids: sorted names ("" first)
         users = {a: [i for i, al in enumerate(self.alphabets) if a in al] for a in all_actions}
+        plans: dict[tuple, tuple] = {}  # ids of the modules' enabled groups -> plan
+        # the plan by the values of the variables any guard reads (one look-up per state
+        # instead of one per module)
+        plan_by_key: dict = {}
+        greads = (None if any(mk is None for mk in self.mod_keys) else
+                  _union([c[0].guard for cmds in self.mod_cmds for c in cmds], self.cc))
+        gk = None if greads is None else state_key(greads)
+        self._step_memos = {}
+        self._groups: dict[tuple, dict] = {}
         progress = self.progress
         t0 = time.monotonic()
         t_next = t0 + PROGRESS_EVERY
-        while queue:
-            s = queue.popleft()
+        one = Fraction(1)
+        s = 0
+        while s < len(states):
             if progress is not None and s and not s & 1023 and time.monotonic() >= t_next:
                 t = time.monotonic()
-                progress(f"building: {len(states)} states found, {len(queue)} to expand, "
-                         f"{t - t0:.0f}s")
+                progress(f"building: {len(states)} states found, {len(states) - s - 1} to "
+                         f"expand, {t - t0:.0f}s")
                 t_next = t + PROGRESS_EVERY
             v = states[s]
-            enabled = self.enabled_commands(v)
-            trans: dict[str, list] = {}
-            unl = [(m, c) for m, lst in enumerate(enabled) for c in lst.get("", ())]
-            if len(unl) > 1:
-                (_, c1), (_, c2) = unl[0], unl[1]
-                raise self.err(f"two unlabelled commands (lines {c1[0].line} and {c2[0].line}) "
-                               f"are enabled in state ({self._name(v)}); a POMDP needs one "
-                               "distribution per action: give them different action labels",
-                               c2[0], label="nondeterminism")
-            if unl:
-                trans[""] = self.command_dist(unl[0][1], v)
-            for a in all_actions:
-                parts = []
-                for mi in users[a]:
-                    lst = enabled[mi].get(a)
-                    if not lst:
-                        parts = None
-                        break
-                    if len(lst) > 1:
-                        raise self.err(
-                            f"two [{a}] commands of one module (lines {lst[0][0].line} and "
-                            f"{lst[1][0].line}) are enabled in state ({self._name(v)}); a POMDP "
-                            "needs one distribution per action label (Storm refuses this too)",
-                            lst[1][0], label="nondeterminism")
-                    parts.append(lst[0])
-                if parts is None:
-                    continue
-                if len(parts) == 1:
-                    trans[a] = self.command_dist(parts[0], v)
-                    continue
-                mk = ks = None
-                if None not in (kf := [c[3] for c in parts]):
-                    ks = [f(v) for f in kf]
-                    mk = (a, tuple(map(id, parts)), tuple(ks))
-                    got = self.sync_memo.get(mk)
-                    if got is not None:
-                        trans[a] = got[0]
+            c = codes[s]
+            if gk is not None:
+                if s == 4096 and len(plan_by_key) > 2048:  # mostly misses: not worth it
+                    gk = None
+                    plan = None
+                else:
+                    k = gk(v)
+                    plan = plan_by_key.get(k)
+            else:
+                plan = None
+            if plan is None:
+                enabled, stable = self._enabled(v)
+                if stable:
+                    sig = tuple(map(id, enabled))
+                    plan = plans.get(sig)
+                    if plan is None:
+                        plan = plans[sig] = self._plan_entry(len(plans), enabled, users,
+                                                             all_actions)
+                    if gk is not None and len(plan_by_key) < MEMO_LIMIT:
+                        plan_by_key[k] = plan
+                else:  # a memo is full: this plan is not remembered
+                    plan = self._plan_entry(-1, enabled, users, all_actions)
+            # the packed distributions of the state's choices: by the values of the
+            # variables all of them read (one look-up), else choice by choice
+            pkf = plan[3]
+            if pkf is not None:
+                pk = pkf(v)
+                got = plan[4].get(pk)
+                if got is not None:
+                    if got[1]:
                         self._normalized += got[1]
-                        continue
-                n_norm = self._normalized
-                dist = None
-                for i, c in enumerate(parts):
-                    d = self.command_dist(c, v) if mk is None else self.command_dist(c, v, ks[i])
-                    if dist is None:
-                        dist = d
-                        continue
-                    new = []
-                    for p1, u1 in dist:
-                        for p2, u2 in d:
-                            vars1 = {i for i, _ in u1}
-                            clash = [i for i, _ in u2 if i in vars1]
-                            if clash:
-                                raise self.err(
-                                    f"two modules synchronising on [{a}] both update "
-                                    f"{self.vars[clash[0]].name} in state ({self._name(v)})",
-                                    c[0], label="sync-conflict")
-                            p = p2 if p1 is _ONE else (p1 if p2 is _ONE else p1 * p2)
-                            new.append((p, u1 + u2))
-                    dist = new
-                trans[a] = dist
-                if mk is not None and len(self.sync_memo) < MEMO_LIMIT:
-                    self.sync_memo[mk] = (dist, self._normalized - n_norm)
-            if not trans:
-                deadlocks.append(s)
-                choices.append({"": {s: Fraction(1)}})
-                continue
-            row: dict[str, dict[int, Fraction]] = {}
-            for a in sorted(trans):
-                out: dict[int, Fraction] = {}
-                for p, upd in trans[a]:
-                    if upd:
-                        w = list(v)
-                        for i, x in upd:
-                            w[i] = x
-                        t = tuple(w)
+                    got = got[0]
+            else:
+                got = None
+            if got is None:
+                n0 = self._normalized
+                got = []
+                for aid, parts, kf, memo, errf in plan[1]:
+                    if errf is not None:
+                        raise errf(v)
+                    if kf is None:
+                        packed = self._pack(self._step_dist(cand[aid], parts, v))
                     else:
-                        t = v
+                        k = kf(v)
+                        hit = memo.get(k)
+                        if hit is None:
+                            n = self._normalized
+                            packed = self._pack(self._step_dist(cand[aid], parts, v))
+                            if len(memo) < MEMO_LIMIT:
+                                memo[k] = (packed, self._normalized - n)
+                        else:
+                            packed = hit[0]
+                            if hit[1]:
+                                self._normalized += hit[1]
+                    got.append((aid, packed))
+                got = tuple(got)
+                if pkf is not None and len(plan[4]) < MEMO_LIMIT:
+                    plan[4][pk] = (got, self._normalized - n0)
+            row: dict[int, tuple] = {}
+            for aid, packed in got:
+                if len(packed) == 1:
+                    p, keep, bits, upd = packed[0]
+                    t = (c & keep) | bits
                     j = index.get(t)
                     if j is None:
-                        j = index[t] = len(states)
-                        states.append(t)
-                        queue.append(j)
+                        j = add(t, v, s, upd)
+                    row[aid] = ((j, p),)
+                    continue
+                if len(packed) == 2:  # the commonest case, without a dict or a sort
+                    (p, keep, bits, upd), (p2, keep2, bits2, upd2) = packed
+                    t = (c & keep) | bits
+                    j = index.get(t)
+                    if j is None:
+                        j = add(t, v, s, upd)
+                    t = (c & keep2) | bits2
+                    j2 = index.get(t)
+                    if j2 is None:
+                        j2 = add(t, v, s, upd2)
+                    if j < j2:
+                        row[aid] = ((j, p), (j2, p2))
+                    elif j2 < j:
+                        row[aid] = ((j2, p2), (j, p))
+                    else:
+                        row[aid] = ((j, p + p2),)
+                    continue
+                out: dict[int, Fraction] = {}
+                for p, keep, bits, upd in packed:
+                    t = (c & keep) | bits
+                    j = index.get(t)
+                    if j is None:
+                        j = add(t, v, s, upd)
                     if j in out:
                         out[j] += p
                     else:
                         out[j] = p
-                row[a] = out
-            choices.append(row)
+                row[aid] = tuple(sorted(out.items(), key=_first))
+            if not row:
+                deadlocks.append(s)
+                row = {0: ((s, one),)}
+            rows.append(row)
+            plan_of.append(plan[0])
+            s += 1
 
         if self._normalized:
             line, total, name = self._normalized_example
@@ -686,14 +920,26 @@ class _Builder:
                 f"{len(deadlocks)} deadlock state(s) (e.g. ({self._name(states[deadlocks[0]])})) "
                 "got a self-loop, as in Storm and PRISM")
 
-        actions = tuple(sorted({a for row in choices for a in row}))
+        used = set()
+        for pl in plans.values():
+            used.update(st[0] for st in pl[1])
+        if deadlocks:
+            used.add(0)
+        if -1 in plan_of or len(used) < len(cand):  # an unremembered plan, or unused ids
+            used = sorted({a for row in rows for a in row})
+        else:
+            used = sorted(used)
+        actions = tuple(cand[a] for a in used)
         aid = {a: i for i, a in enumerate(actions)}
-        transitions = tuple(
-            {aid[a]: tuple(sorted(d.items())) for a, d in row.items()}  # keys unique: by t
-            for row in choices)
+        if len(used) < len(cand):  # renumber the actions (ids stay in name order)
+            ren = {a: i for i, a in enumerate(used)}
+            rows = [{ren[a]: d for a, d in row.items()} for row in rows]
+        transitions = tuple(rows)
+        rows = None
 
         obs, obs_names = observe(states)
-        self.check_observations(states, obs, obs_names, choices, len(inits))
+        self.check_observations(states, obs, obs_names, transitions, len(inits), actions,
+                                plan_of)
         labels = self.labels(states)
         for it in self.m.of(ast.ObservableItem) if kind == "pomdp" else ():
             if it.name in labels or it.name in ("init", "deadlock"):
@@ -704,13 +950,13 @@ class _Builder:
                 labels[it.name] = frozenset(s for s, x in enumerate(vals) if x)
         labels["init"] = frozenset(range(len(inits)))
         labels["deadlock"] = frozenset(deadlocks)
-        rewards = self.rewards(states, choices, aid)
+        rewards = self.rewards(states, transitions, aid, plan_of)
         n0 = Fraction(1, len(inits))
         return ExplicitPOMDP(
             kind=kind,
             source=self.src,
             variables=tuple(self.vars),
-            valuations=tuple(tuple(int(x) for x in v) for v in states),
+            valuations=tuple(states if ivals is None else ivals),
             actions=actions,
             transitions=transitions,
             observations=tuple(obs),
@@ -776,33 +1022,6 @@ class _Builder:
         full = {val: [cmds[i] for i in sorted(ids + others)] for val, ids in buckets.items()}
         return best, full, [cmds[i] for i in others]
 
-    def enabled_commands(self, v) -> list[dict[str, list]]:
-        """Per module, {action: [enabled commands]} in state v (shared: do not change),
-        remembered by the values of the variables the module's guards read."""
-        out = []
-        for cmds, index, mk in zip(self.mod_cmds, self.mod_index, self.mod_keys):
-            if mk is not None:
-                k = mk[0](v)
-                groups = mk[1].get(k)
-                if groups is not None:
-                    out.append(groups)
-                    continue
-            if index is not None:
-                var, full, others = index
-                cmds = full.get(v[var], others)
-            groups: dict[str, list] = {}
-            for c in cmds:
-                g = self._eval(c[1], v, c[0].guard, f"the guard at line {c[0].line}")
-                if g is True:
-                    groups.setdefault(c[0].action, []).append(c)
-                elif g is not False:
-                    raise self.err(f"the guard is not boolean (value {show_value(g)}) in state "
-                                   f"({self._name(v)})", c[0].guard, label="type")
-            out.append(groups)
-            if mk is not None and len(mk[1]) < MEMO_LIMIT:
-                mk[1][k] = groups
-        return out
-
     # -------------------------------------------------------------- observations
 
     def observation_function(self, kind: str):
@@ -837,11 +1056,22 @@ class _Builder:
                 names.add(it.name)
                 exprs.append((it, self.cc.function(it.expr)))
 
+        reads = _union([it.expr for it, _ in exprs], self.cc)
+        # the observation by the values of the variables it reads (at most MEMO_LIMIT)
+        okey = None if reads is None else state_key(tuple(sorted(set(idx) | set(reads))))
+
         def observe(states):
             ids: dict[tuple, int] = {}
             names: list[str] = []
             obs = []
+            memo: dict = {}
             for v in states:
+                if okey is not None:
+                    k = okey(v)
+                    z = memo.get(k)
+                    if z is not None:
+                        obs.append(z)
+                        continue
                 key = tuple(v[i] for i in idx)
                 vals = []
                 for it, f in exprs:
@@ -855,19 +1085,27 @@ class _Builder:
                     parts += [f"{it.name}={show_value(x)}" for (it, _), x in zip(exprs, vals)]
                     names.append(",".join(parts) if parts else "(none)")
                 obs.append(z)
+                if okey is not None and len(memo) < MEMO_LIMIT:
+                    memo[k] = z
             return obs, names
 
         return observe
 
-    def check_observations(self, states, obs, names, choices, n_init) -> None:
+    def check_observations(self, states, obs, names, transitions, n_init, actions,
+                           plan_of) -> None:
         first: dict[int, int] = {}
         for s, z in enumerate(obs):
-            if z not in first:
+            t = first.get(z)
+            if t is None:
                 first[z] = s
                 continue
-            t = first[z]
-            a, b = set(choices[t]), set(choices[s])
-            if a != b:
+            p = plan_of[s]
+            if p >= 0 and p == plan_of[t]:  # one plan, one set of actions
+                continue
+            if transitions[t].keys() != transitions[s].keys():
+                a = {actions[i] for i in transitions[t]}
+                b = {actions[i] for i in transitions[s]}
+
                 def show(x):
                     return "{" + ", ".join(f"[{y}]" for y in sorted(x)) + "}"
                 raise self.err(
@@ -898,7 +1136,10 @@ class _Builder:
             f = self.cc.function(lab.expr)
             sel = []
             for s, v in enumerate(states):
-                r = self._eval(f, v, lab.expr, f'label "{lab.name}"')
+                try:
+                    r = f(v)
+                except (EvalError, TypeError):  # again, for the positioned message
+                    r = self._eval(f, v, lab.expr, f'label "{lab.name}"')
                 if type(r) is not bool:
                     raise self.err(f'label "{lab.name}" is not boolean (value {show_value(r)}) in '
                                    f"state ({self._name(v)})", lab.expr, label="type")
@@ -907,7 +1148,9 @@ class _Builder:
             out[lab.name] = frozenset(sel)
         return out
 
-    def rewards(self, states, choices, aid) -> tuple[RewardStructure, ...]:
+    def rewards(self, states, transitions, aid, plan_of) -> tuple[RewardStructure, ...]:
+        """The reward structures; a state's rewards are remembered by its plan (which
+        fixes its actions) and the values of the variables the items read."""
         out = []
         names = set()
         for rw in self.m.of(ast.Rewards):
@@ -917,28 +1160,41 @@ class _Builder:
             names.add(rw.name)
             items = [(it, self._reward_item(it)) for it in rw.items]
             st_items = [x for x in items if x[0].action is None]
-            tr_items = [x for x in items if x[0].action is not None]
+            tr_items = [(it, f, aid.get(it.action)) for it, f in items if it.action is not None]
+            reads = _union([e for it in rw.items for e in (it.guard, it.value)], self.cc)
+            kf = None if reads is None else state_key(reads)
+            memo: dict = {}
             state_r = []
             act_r = []
             fr: dict = {}  # one Fraction per distinct value
             # sums stay ints while the values are (Fraction arithmetic is the slow part
             # of building large models); Fraction(total) at the end
             for s, v in enumerate(states):
+                pl = plan_of[s]
+                if kf is not None and pl >= 0:
+                    k = (pl, kf(v))
+                    got = memo.get(k)
+                    if got is not None:
+                        state_r.append(got[0])
+                        act_r.append(got[1])
+                        continue
                 total = 0
                 for it, f in st_items:
                     total += f(v)
-                state_r.append(fr.get(total) or fr.setdefault(total, Fraction(total)))
+                sr = fr.get(total) or fr.setdefault(total, Fraction(total))
                 row: dict[int, Fraction] = {}
-                here = choices[s]
-                for it, f in tr_items:
-                    if it.action not in here:
+                here = transitions[s]
+                for it, f, a in tr_items:
+                    if a is None or a not in here:
                         continue
                     x = f(v)
                     if x is not None:
-                        a = aid[it.action]
                         row[a] = row.get(a, 0) + x
-                act_r.append({a: fr.get(x) or fr.setdefault(x, Fraction(x))
-                              for a, x in row.items()})
+                ar = {a: fr.get(x) or fr.setdefault(x, Fraction(x)) for a, x in row.items()}
+                state_r.append(sr)
+                act_r.append(ar)
+                if kf is not None and pl >= 0 and len(memo) < MEMO_LIMIT:
+                    memo[k] = (sr, ar)
             out.append(RewardStructure(rw.name, tuple(state_r), tuple(act_r)))
         return tuple(out)
 
