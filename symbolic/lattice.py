@@ -456,7 +456,7 @@ class _Build:
         Pm = sp.csr_matrix((np.array(vv, dtype=np.int64), ([*rr], [where[c] for c in cc])),
                            shape=(len(S), len(cols)))
         if int(Wr.sum(1).max()) * self.D < (1 << 62):
-            U = (Ws @ Pm).toarray()  # n × cols (int64: every entry ≤ Σw·D)
+            U = (Ws @ Pm).tocsc()  # n × cols, sparse int64 (every entry ≤ Σw·D)
         else:  # pragma: no cover - huge weights or denominators: Python integers
             U = Wr.astype(object) @ Pm.toarray().astype(object)
         if kit.cint[a] is not None and int(Wr.sum(1).max()) * kit.maxc < (1 << 62):
@@ -471,10 +471,16 @@ class _Build:
         zs = self.obs[cols]
         for z in np.unique(zs[live]).tolist():
             sel = np.flatnonzero(live & (zs == z))
-            self._children(n0, pts, U[:, sel], cols[sel])
+            self._children(n0, pts, U[:, sel] if U.dtype == object else U[:, sel].tocsr(),
+                           cols[sel])
 
     def _children(self, n0, pts, U, cols) -> None:
-        N = U.sum(1)
+        """The children u|z (rows of U: sparse int64 CSR, or dense Python integers when
+        they would not fit) of the rows ``n0 + i`` (point ``pts[i]``) into rows' terms."""
+        dense = U.dtype == object
+        if not dense:
+            U.sort_indices()
+        N = U.sum(1) if dense else np.asarray(U.sum(1)).ravel().astype(np.int64)
         has = N > 0
         if not has.any():
             return
@@ -483,20 +489,26 @@ class _Build:
         one_base = (cb == cb[0]).all()
         codes = self.code[cols]
         cbits = (codes[:, None] >> np.arange(k)) & 1  # cols × k
-        nr = np.stack([U[:, cbits[:, r] == 1].sum(1) for r in range(k)], axis=1) \
-            if len(cols) else np.zeros((len(U), k), dtype=np.int64)
+        nrows = U.shape[0]
+        if dense:
+            nr = np.stack([U[:, cbits[:, r] == 1].sum(1) for r in range(k)], axis=1)
+        else:
+            nr = np.asarray(U @ cbits).astype(np.int64)  # n × k (exact: int64 sparse)
         ok = has.copy()
-        big = int(U.max(initial=0)) * int(N.max(initial=0)) >= (1 << 62)
-        if not one_base or U.dtype == object:
+        if dense or not one_base:
             ok[:] = False  # rare: Python-int path per row below
         else:
+            big = int(U.data.max(initial=0)) * int(N.max(initial=0)) >= (1 << 62)
             # product check on the nonzeros: for each free r and each nonzero u(row, t),
             # with (x0, x1) the values at t with r = 0 / 1 (the partner t ^ r, 0 when it
             # is not a column): x1·(N − n_r) = x0·n_r
             where = np.full(1 << k, -1, dtype=np.int64)
             where[codes] = np.arange(len(codes))
-            rz, cz = np.nonzero(U)
-            xz = U[rz, cz]
+            rz = np.repeat(np.arange(nrows), np.diff(U.indptr))
+            cz = U.indices.astype(np.int64)
+            xz = U.data
+            ncol = len(cols)
+            keys = rz * ncol + cz  # ascending (rows, then sorted columns)
             NN, NR = N, nr
             if big:  # products past int64 (fine levels): the same test on Python integers
                 xz = xz.astype(object)
@@ -507,7 +519,9 @@ class _Build:
                 if not free[rz].any():
                     continue
                 pc = where[codes[cz] ^ (1 << r)]
-                y = np.where(pc >= 0, U[rz, np.maximum(pc, 0)], 0)
+                pk = rz * ncol + np.maximum(pc, 0)
+                at = np.minimum(np.searchsorted(keys, pk), len(keys) - 1)
+                y = np.where((pc >= 0) & (keys[at] == pk), xz[at], 0)
                 if big:
                     y = y.astype(object)
                 one = cbits[cz, r] == 1
@@ -518,8 +532,8 @@ class _Build:
                 if bad.any():
                     ok[rz[bad]] = False
         # brackets: exact level (eq) or the index i with l_i < μ < l_{i+1}
-        lvl = np.full((len(U), k), -1, dtype=np.int64)
-        br = np.full((len(U), k), -1, dtype=np.int64)
+        lvl = np.full((nrows, k), -1, dtype=np.int64)
+        br = np.full((nrows, k), -1, dtype=np.int64)
         for i in range(self.m1):
             d = nr * self.lq[i] - self.lp[i] * N[:, None]  # sign of μ − l_i
             lvl[d == 0] = i
@@ -528,7 +542,7 @@ class _Build:
         nof = off.sum(1)
         base_of = int(cb[0])
         ell = np.where(off, br, lvl)
-        rows = np.arange(len(U))
+        rows = np.arange(nrows)
         z0 = has & ok & (nof == 0)
         if z0.any():
             self._terms(n0 + rows[z0], self.points_of(base_of, ell[z0]), self.Q * N[z0])
@@ -548,7 +562,12 @@ class _Build:
         for row in np.flatnonzero(has & ~(ok & (nof <= 1))).tolist():
             r_idx = n0 + row
             # the general path: exact Python decomposition, else P(z)·Lc(child) constant
-            u = {int(t): int(x) for t, x in zip(cols.tolist(), U[row].tolist()) if x}
+            if dense:
+                u = {int(t): int(x) for t, x in zip(cols.tolist(), U[row].tolist()) if x}
+            else:
+                lo, hi = U.indptr[row], U.indptr[row + 1]
+                u = {int(cols[c]): int(x) for c, x in zip(U.indices[lo:hi].tolist(),
+                                                          U.data[lo:hi].tolist()) if x}
             n = sum(u.values())
             j = pts[row]
             lat = self.lat
