@@ -12,7 +12,9 @@ States in these blocks are named by valuation, observations by ``Problem.obs_nam
 from __future__ import annotations
 
 from fractions import Fraction
+from itertools import product
 from math import gcd, lcm
+from types import SimpleNamespace
 
 import numpy as np
 
@@ -119,6 +121,7 @@ class BoundsMixin:
                     self.pbucket.setdefault(min(sup), []).append(sup)
                 self.pgroup[sup].append((w, d))
         self._read_fib(sub.get("fib"))
+        self._read_lattice(sub.get("lattice"))
         for i, wit in enumerate(self.pwit):
             for j in (wit or {}).values():
                 if j == _FIB and self.fib is None:
@@ -172,6 +175,151 @@ class BoundsMixin:
         acts = self.enabled[next(iter(w))]  # the same on the observation class of b
         best = min(sum(k * self._alpha(t, a) for t, k in w.items()) for a in acts)
         return Fraction(best, self.fm)
+
+    # -- lattice: product beliefs over boolean variables ----------------------------------
+    def _read_lattice(self, block) -> None:
+        """Read the lattice block: ``self.lat`` None without one, else a namespace with
+        the levels l_0..l_m as integers ``lv`` over ``M``, per model state its non-V
+        valuation (as a small integer ``nvid``) and its V bits, the state of each
+        (non-V valuation, V bits), and the points as {(nvid, ℓ): δ_ℓ}, δ_ℓ = v − Lc(b_{β,ℓ}).
+
+        V must name distinct boolean variables; the levels ascend strictly from 0 to 1;
+        a point's base is a state, ℓ has one index in 0..m per variable, no (non-V part,
+        ℓ) is listed twice and every valuation of S(β, ℓ) is a state (``_lat_belief``).
+        """
+        self.lat = None
+        if block is None:
+            return
+        model = self.problem.model
+        pos = {v.name: i for i, v in enumerate(model.variables)}
+        vs = []
+        for n in block["variables"]:
+            if n not in pos:
+                raise Failed(f"lattice: no variable {n} in the model")
+            if not model.variables[pos[n]].is_bool:
+                raise Failed(f"lattice: variable {n} is not boolean")
+            vs.append(pos[n])
+        if len(set(vs)) != len(vs):
+            raise Failed("lattice: a variable is listed twice")
+        levels = [_rat(x) for x in block["levels"]]
+        if levels[0] != 0 or levels[-1] != 1 or any(a >= b for a, b in zip(levels, levels[1:])):
+            raise Failed(f"lattice: levels {block['levels']} do not ascend strictly from 0 to 1")
+        big_m = lcm(*(x.denominator for x in levels))
+        rest = [i for i in range(len(model.variables)) if i not in set(vs)]
+        ids: dict[tuple, int] = {}
+        nvid, bits, where = [], [], {}
+        for s, val in enumerate(model.valuations):
+            a = ids.setdefault(tuple(val[i] for i in rest), len(ids))
+            b = tuple(val[i] for i in vs)
+            nvid.append(a)
+            bits.append(b)
+            where[(a, b)] = s
+        self.lat = lat = SimpleNamespace(
+            block=block, names=block["variables"], k=len(vs), M=big_m,
+            lv=[int(x * big_m) for x in levels], nvid=nvid, bits=bits, where=where, points={})
+        m = len(levels) - 1
+        for i, (name, ell, text) in enumerate(block["points"]):
+            key = (nvid[self._state(name, f"lattice point #{i}")], tuple(ell))
+            if len(ell) != lat.k or max(ell) > m:
+                raise Failed(f"lattice point #{i} ({name}): level indices {ell} are not "
+                             f"{lat.k} indices in 0..{m}")
+            if key in lat.points:
+                raise Failed(f"lattice point #{i} ({name}, {ell}) is listed twice (the same "
+                             f"valuation outside {', '.join(lat.names)} and levels)")
+            w = self._lat_belief(i, name, key)
+            lat.points[key] = _rat(text) - self._lc(w) / sum(w.values())
+
+    def _lat_belief(self, i: int, name: str, key: tuple) -> dict[int, int]:
+        """Return the canonical weights (gcd 1, ascending states) of the lattice belief
+        b_{β,ℓ}, key = (non-V valuation of β, ℓ): w(t) = Π_r (a_r if t_r else M − a_r) with
+        μ_r = a_r/M, over S(β, ℓ) (t_r = 0 where μ_r = 0, 1 where μ_r = 1, else both)."""
+        lat = self.lat
+        nid, ell = key
+        big_m, lv = lat.M, lat.lv
+        pick = [(0,) if lv[j] == 0 else (1,) if lv[j] == big_m else (0, 1) for j in ell]
+        w = {}
+        for b in product(*pick):
+            s = lat.where.get((nid, b))
+            if s is None:
+                vals = ",".join(f"{n}={'true' if x else 'false'}" for n, x in zip(lat.names, b))
+                raise Failed(f"lattice point #{i} ({name}, {list(ell)}): its belief needs the "
+                             f"state with {vals}, which is not in the model")
+            x = 1
+            for bit, j in zip(b, ell):
+                x *= lv[j] if bit else big_m - lv[j]
+            w[s] = x
+        g = gcd(*w.values())
+        return {s: x // g for s, x in sorted(w.items())}
+
+    def _lat_hat(self, w: dict[int, int]) -> Fraction | None:
+        """Return Σw·L_lat(w/Σw) (homogeneous), None when the rule does not apply.
+
+        b = w/Σw must have one non-V valuation on its support and be the product of its
+        marginals μ_r = n_r/Σw exactly: w(t)·(Σw)^(k−1) = Π_r (n_r if t_r else Σw − n_r) on
+        supp b, and |supp b| = 2^#{r : 0 < μ_r < 1} (equality on supp b suffices, the
+        product weights being positive on the product set and summing to 1 there). Each
+        μ_r splits between the levels around it (one corner with weight 1 on a level), so
+        b = Σ_ℓ (Π_r weight_r)·b_{β,ℓ}. L_lat(b) = Σ_ℓ (Π_r weight_r)·val(β, ℓ) with val = v
+        where listed, Lc(b_{β,ℓ}) otherwise; Lc is linear and b is that mixture, so
+        L_lat(b) = Lc(b) + Σ_{ℓ listed} (Π_r weight_r)·δ_ℓ, δ_ℓ = v − Lc(b_{β,ℓ}): only
+        listed corners are looked up.
+        """
+        lat = self.lat
+        if lat is None:
+            return None
+        nvid, bits, k = lat.nvid, lat.bits, lat.k
+        it = iter(w)
+        nid = nvid[next(it)]
+        if any(nvid[s] != nid for s in it):
+            return None
+        tot = sum(w.values())
+        n = [0] * k
+        for s, x in w.items():
+            for r, b in enumerate(bits[s]):
+                if b:
+                    n[r] += x
+        if len(w) != 1 << sum(1 for x in n if 0 < x < tot):
+            return None
+        if len(w) > 1:
+            wk = tot ** (k - 1)
+            for s, x in w.items():
+                p = 1
+                for nr, b in zip(n, bits[s]):
+                    p *= nr if b else tot - nr
+                if x * wk != p:
+                    return None
+        big_m, lv = lat.M, lat.lv
+        corners = []  # per r: [(level index, weight)], μ_r = n_r/tot against l_i = lv[i]/M
+        for nr in n:
+            x = nr * big_m
+            i = 0
+            while lv[i + 1] * tot <= x and i + 1 < len(lv) - 1:
+                i += 1
+            if lv[i] * tot == x:
+                corners.append(((i, 1),))
+            elif lv[i + 1] * tot == x:
+                corners.append(((i + 1, 1),))
+            else:
+                gap = (lv[i + 1] - lv[i]) * tot
+                corners.append(((i, Fraction(lv[i + 1] * tot - x, gap)),
+                                (i + 1, Fraction(x - lv[i] * tot, gap))))
+        pts = lat.points
+        acc = Fraction(0)
+        for combo in product(*corners):
+            d = pts.get((nid, tuple(j for j, _ in combo)))
+            if d is not None:
+                for _, x in combo:
+                    d *= x
+                acc += d
+        return self._lc(w) + tot * acc
+
+    def _lat_or_lc(self, key: tuple) -> Fraction:
+        """Return Σw·max(Lc, L_lat)(w/Σw), a lower bound of ``_lhat`` (no sawtooth, no
+        fib): the obligation's first try."""
+        w = dict(key)
+        lc = self._lc(w)
+        f = self._lat_hat(w)
+        return f if f is not None and f > lc else lc
 
     def _vector(self, i: int, vec: list, st: list[int], ns: int) -> dict[int, int]:
         """Return {model state: weight} of a point given as [[table index, weight], …]:
@@ -271,7 +419,8 @@ class BoundsMixin:
         return Fraction(sum(k * ci.get(s, 0) for s, k in w.items()), self.cm)
 
     def _lhat(self, key: tuple) -> Fraction:
-        """Return Σw·L_saw(w/Σw) for a canonical belief key (cached).
+        """Return Σw·L(w/Σw), L = max(L_saw, L_FIB, L_lat), for a canonical belief key
+        (cached; L_FIB without a fib and L_lat without a lattice are left out).
 
         L_saw(b) = Lc(b) + max(0, max_i λ_i(b)·(v_i − Lc(b_i))), λ_i(b) = min_{s∈supp b_i}
         b(s)/b_i(s) (symbolic/evidence.py). Homogeneously, with w_i the point's weights:
@@ -319,6 +468,9 @@ class BoundsMixin:
         got = self._lc(w) + Fraction(bn, bd)
         f = self._fib_hat(w)
         if f is not None and f > got:  # max(L_saw, L_FIB) with a fib (symbolic/evidence.py)
+            got = f
+        f = self._lat_hat(w)
+        if f is not None and f > got:  # max(L_saw, L_FIB, L_lat) with a lattice
             got = f
         self.saw[key] = got
         return got
@@ -374,22 +526,24 @@ class BoundsMixin:
             self.acts_of[sup] = got
         return got
 
-    def _backup(self, key: tuple, w: dict[int, int], wit: dict | None = None
-                ) -> Fraction | None:
+    def _backup(self, key: tuple, w: dict[int, int], wit: dict | None = None,
+                value=None) -> Fraction | None:
         """Return D·Σw·min_{a∈A(supp b)} [c(b,a) + Σ_z P(z|b,a)·L(b^{a,z})].
 
-        L = L_saw without witnesses; with ``wit`` = {(a, z): j}, L = L_j (``_lift``: point j
-        alone, the corners alone where no entry is given), a lower bound of L_saw, so
-        the value returned is ≤ the one with L_saw. None when A = ∅. Homogeneous form:
-        D·C(w,a)/L + Σ_z g_z·L̂(child_z).
+        L = max(L_saw, L_FIB, L_lat) (``_lhat``) without witnesses, or ``value`` (a
+        homogeneous lower bound of it, such as ``_lat_or_lc``) when given; with ``wit`` =
+        {(a, z): j}, L = L_j (``_lift``: point j alone, the corners alone where no entry is
+        given), a lower bound of L_saw, so the value returned is ≤ the one with ``_lhat``.
+        None when A = ∅. Homogeneous form: D·C(w,a)/L + Σ_z g_z·L̂(child_z).
         """
         obs = self.problem.obs
+        lhat = value or self._lhat
         best = None
         for a in self._acts(key, w):
             c = sum(k * self.cint[s][a] for s, k in w.items())
             kids = self._update(key, w, a).items()
             if wit is None:
-                r = sum((g * self._lhat(ck) for ck, (g, _) in kids), Fraction(0))
+                r = sum((g * lhat(ck) for ck, (g, _) in kids), Fraction(0))
             else:
                 r = Fraction(0)
                 for ck, (g, _) in kids:
@@ -481,9 +635,54 @@ class BoundsMixin:
                                  f"{Fraction(self._alpha(s, a), fm)}, above its backup "
                                  f"{Fraction(rhs, D * L * fm)}")
 
+    def ob_subsolution_lattice(self):
+        """Every lattice point (β, ℓ, v) has a belief b = b_{β,ℓ} whose support S(β, ℓ)
+        lies in one observation and avoids T, and
+
+            v ≤ min_{a∈A(supp b)} [c(b,a) + Σ_z P(z|b,a)·L(b^{a,z})]   (none if A = ∅)
+
+        with L = max(L_saw, L_FIB, L_lat) (``_lhat``) and A as everywhere (``_acts``).
+
+        symbolic/evidence.py: a belief b to which L_lat applies is exactly the mixture
+        b = Σ_ℓ (Π_r weight_r)·b_{β,ℓ} (a product of per-variable mixtures), and supp
+        b_{β,ℓ} ⊆ supp b. B_A L is concave within a support (homogeneous extension
+        superadditive) and A(supp b) ⊆ A(supp b_{β,ℓ}), so (B_A L)(b) ≥ Σ_ℓ (Π_r weight_r)·
+        (B_A L)(b_{β,ℓ}) ≥ L_lat(b): at a listed lattice belief by this check, at any other
+        since Lc ≤ B_A L (the corners, by the same concavity). With the corner, fib and
+        point obligations L ≤ B_A L at every belief with a winning support; L is bounded
+        and 0 on target beliefs (no listed lattice belief meets T, corners are 0 there), so
+        L ≤ optCost (DESIGN §6), exactly as for a sawtooth point.
+
+        Each point is first tried with max(Lc, L_lat) ≤ L at the successors (``_lat_or_lc``:
+        no sawtooth search, a successor that is itself a lattice belief is one lookup);
+        passing that implies the check. Only where it fails is the full L evaluated.
+        """
+        lat = self.lat
+        obs, index, D = self.problem.obs, self.index, self.D
+        for i, (name, ell, text) in enumerate(lat.block["points"]):
+            w = self._lat_belief(i, name, (lat.nvid[index[name]], tuple(ell)))
+            what = f"lattice point #{i} ({name}, {ell})"
+            if any(s in self.target for s in w):
+                raise Failed(f"{what}: its belief's support meets the target")
+            if len({obs[s] for s in w}) != 1:
+                raise Failed(f"{what}: its belief's support mixes observations")
+            key = tuple(w.items())
+            self.updates.clear()  # one point's updates serve only its own check
+            if len(self.bplans) > 100_000:
+                self.bplans.clear()
+            tot = sum(w.values())
+            lhs = D * tot * _rat(text)
+            rhs = self._backup(key, w, value=self._lat_or_lc)
+            if rhs is None or lhs <= rhs:
+                continue
+            rhs = self._backup(key, w)
+            if lhs > rhs:
+                raise Failed(f"{what}: value {text} is above its backup {rhs / (D * tot)}")
+
     def ob_subsolution_points(self):
         """Every point (b, v) has a support inside one observation avoiding T, and
-        v ≤ min_{a∈A(supp b)} [c(b,a) + Σ_z P(z|b,a)·L_saw(b^{a,z})].
+        v ≤ min_{a∈A(supp b)} [c(b,a) + Σ_z P(z|b,a)·L(b^{a,z})], L = max(L_saw, L_FIB,
+        L_lat) (``_lhat``; the fib and the lattice where given).
 
         symbolic/evidence.py: since L_saw ≤ L (the concave hull of points and corners) this
         gives v ≤ (B_A L)(b); B_A L is concave within a support (homogeneous extension
@@ -521,10 +720,11 @@ class BoundsMixin:
                 raise Failed(f"point #{i}: value {v} is above its backup {rhs / tot}")
 
     def ob_subsolution_lower(self):
-        """The claimed lower bound is ≤ Σ_z P(z)·L_saw(b_z) over the initial beliefs (or ≤
-        the ``lower_dag`` roots' value, when that is larger).
+        """The claimed lower bound is ≤ Σ_z P(z)·L(b_z) over the initial beliefs, L =
+        max(L_saw, L_FIB, L_lat) (``_lhat``), or ≤ the ``lower_dag`` roots' value, when that
+        is larger.
 
-        L_saw ≤ L ≤ optCost (the two obligations above, symbolic/evidence.py); the initial
+        L ≤ optCost (the obligations above, symbolic/evidence.py); the initial
         distribution splits by observation, so optCost = Σ_z P(z)·optCost(b_z) (DESIGN §1).
         """
         total = Fraction(0)

@@ -192,7 +192,9 @@ class _PaperChecker(StateWinMixin):
             claim = cert["claim"]  # no controller found: the trivial upper ∞ needs no evidence
             dag = "upper_dag" in cert or not (fsc or claim["almost_sure"] and claim["upper"] == INF)
             fib = sub and "fib" in cert["subsolution"]
+            lat = sub and "lattice" in cert["subsolution"]
             names += ["chain"] + ["subsolution-corners"] * sub + ["subsolution-fib"] * fib
+            names += ["subsolution-lattice"] * lat
             names += ["subsolution-points"] * sub
             names += ["lower_dag"] * ("lower_dag" in cert or not sub)
             names += ["subsolution-lower"] * sub + ["strategy_allowed"] * dag
@@ -861,9 +863,10 @@ class _PaperChecker(StateWinMixin):
     def ob_bounds(self):
         """The claimed [lower, upper] are the best certified values, lower ≤ upper.
 
-        lower = the larger of Σ_z P(z)·V(b_z) of ``lower_dag`` and Σ_z P(z)·L_saw(b_z) of
-        ``subsolution``; upper = the smaller of Σ_z P(z)·Val(σ from b_z) of ``upper_dag``
-        and the FSC's Σ_z P(z)·Σ_s b_z(s)·x(initial[z], s) (initial beliefs split by
+        lower = the larger of Σ_z P(z)·V(b_z) of ``lower_dag`` and Σ_z P(z)·L(b_z) of
+        ``subsolution`` (L = max(L_saw, L_FIB, L_lat), checker/bounds.py); upper = the
+        smaller of Σ_z P(z)·Val(σ from b_z) of ``upper_dag`` and the FSC's
+        Σ_z P(z)·Σ_s b_z(s)·x(initial[z], s) (initial beliefs split by
         observation, DESIGN §1); ``"inf"`` when there is no upper-bound evidence.
         A weaker claim needs weaker evidence. Not almost
         sure: both are ∞ (optCost = ∞ by definition; paper Remark on almost-sure
