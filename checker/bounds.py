@@ -251,8 +251,9 @@ class BoundsMixin:
         g = gcd(*w.values())
         return {s: x // g for s, x in sorted(w.items())}
 
-    def _lat_hat(self, w: dict[int, int]) -> Fraction | None:
-        """Return Σw·L_lat(w/Σw) (homogeneous), None when the rule does not apply.
+    def _lat_hat(self, w: dict[int, int], lc: Fraction | None = None) -> Fraction | None:
+        """Return Σw·L_lat(w/Σw) (homogeneous), None when the rule does not apply
+        (``lc``: Σw·Lc(w/Σw) when the caller has it).
 
         b = w/Σw must have one non-V valuation on its support and be the product of its
         marginals μ_r = n_r/Σw exactly: w(t)·(Σw)^(k−1) = Π_r (n_r if t_r else Σw − n_r) on
@@ -289,37 +290,52 @@ class BoundsMixin:
                 if x * wk != p:
                     return None
         big_m, lv = lat.M, lat.lv
-        corners = []  # per r: [(level index, weight)], μ_r = n_r/tot against l_i = lv[i]/M
+        # per r: the corners [(level index, integer weight)] over the denominator g_r,
+        # μ_r = n_r/tot = x/(M·tot) against l_i = lv[i]/M
+        corners, den, split = [], 1, False
         for nr in n:
             x = nr * big_m
             i = 0
-            while lv[i + 1] * tot <= x and i + 1 < len(lv) - 1:
+            while i + 1 < len(lv) - 1 and lv[i + 1] * tot <= x:
                 i += 1
             if lv[i] * tot == x:
                 corners.append(((i, 1),))
             elif lv[i + 1] * tot == x:
                 corners.append(((i + 1, 1),))
             else:
-                gap = (lv[i + 1] - lv[i]) * tot
-                corners.append(((i, Fraction(lv[i + 1] * tot - x, gap)),
-                                (i + 1, Fraction(x - lv[i] * tot, gap))))
+                corners.append(((i, lv[i + 1] * tot - x), (i + 1, x - lv[i] * tot)))
+                den *= (lv[i + 1] - lv[i]) * tot
+                split = True
         pts = lat.points
-        acc = Fraction(0)
-        for combo in product(*corners):
-            d = pts.get((nid, tuple(j for j, _ in combo)))
-            if d is not None:
-                for _, x in combo:
-                    d *= x
-                acc += d
-        return self._lc(w) + tot * acc
+        acc = 0
+        if not split:  # b is itself a lattice belief: one lookup
+            acc = pts.get((nid, tuple(c[0][0] for c in corners)), 0)
+        else:
+            for combo in product(*corners):
+                d = pts.get((nid, tuple(j for j, _ in combo)))
+                if d is not None:
+                    x = 1
+                    for _, y in combo:
+                        x *= y
+                    acc += d * x
+        lc = self._lc(w) if lc is None else lc
+        return lc + acc * tot / den if acc else lc
 
     def _lat_or_lc(self, key: tuple) -> Fraction:
         """Return Σw·max(Lc, L_lat)(w/Σw), a lower bound of ``_lhat`` (no sawtooth, no
-        fib): the obligation's first try."""
-        w = dict(key)
-        lc = self._lc(w)
-        f = self._lat_hat(w)
-        return f if f is not None and f > lc else lc
+        fib): the obligation's first try. Cached in ``self.latc`` (bounded by the caller):
+        successors repeat across points (RockSample[4,4], 2 592 points: 33 264 successors,
+        5 813 distinct; moves of one ℓ meet, o is overwritten, a check at μ ∈ {0, 1} or a
+        sample stays on the lattice)."""
+        got = self.latc.get(key)
+        if got is None:
+            w = dict(key)
+            got = lc = self._lc(w)
+            f = self._lat_hat(w, lc)
+            if f is not None and f > lc:
+                got = f
+            self.latc[key] = got
+        return got
 
     def _vector(self, i: int, vec: list, st: list[int], ns: int) -> dict[int, int]:
         """Return {model state: weight} of a point given as [[table index, weight], …]:
@@ -659,7 +675,13 @@ class BoundsMixin:
         """
         lat = self.lat
         obs, index, D = self.problem.obs, self.index, self.D
-        for i, (name, ell, text) in enumerate(lat.block["points"]):
+        pts = lat.block["points"]
+        self.latc: dict[tuple, Fraction] = {}
+        # by ℓ, then base: points whose successors meet come together (``_lat_or_lc``)
+        for i in sorted(range(len(pts)), key=lambda i: (pts[i][1], pts[i][0])):
+            name, ell, text = pts[i]
+            if len(self.latc) > 200_000:  # memory: keep the cache local
+                self.latc.clear()
             w = self._lat_belief(i, name, (lat.nvid[index[name]], tuple(ell)))
             what = f"lattice point #{i} ({name}, {ell})"
             if any(s in self.target for s in w):
