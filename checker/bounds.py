@@ -429,6 +429,21 @@ class BoundsMixin:
                 return False
         return True
 
+    def _passes_lat(self, key: tuple, w: dict[int, int], v: Fraction) -> bool:
+        """Whether D·Σw·v ≤ D·C(w,a)/L + Σ_z g_z·L̂(child_z) for every a ∈ A(supp b), L̂ =
+        ``_lat_or_lc`` ≤ ``_lhat``: the sums of :meth:`_backup`, as integer fractions n/d
+        left unreduced (a few successors per action). Passing implies the full check."""
+        D, L = self.D, self.L
+        lhs_n, lhs_d = D * sum(w.values()) * v.numerator, v.denominator
+        for a in self._acts(key, w):
+            n, d = D * sum(k * self.cint[s][a] for s, k in w.items()), L
+            for ck, (g, _) in self._update(key, w, a).items():
+                f = self._lat_or_lc(ck)
+                n, d = n * f.denominator + g * f.numerator * d, d * f.denominator
+            if lhs_n * d > n * lhs_d:
+                return False
+        return True
+
     def _lc(self, w: dict[int, int]) -> Fraction:
         """Return Σ_s w(s)·corners[s] (Lc, homogeneous; missing corners are 0)."""
         ci = self.cint_c
@@ -542,24 +557,22 @@ class BoundsMixin:
             self.acts_of[sup] = got
         return got
 
-    def _backup(self, key: tuple, w: dict[int, int], wit: dict | None = None,
-                value=None) -> Fraction | None:
+    def _backup(self, key: tuple, w: dict[int, int], wit: dict | None = None
+                ) -> Fraction | None:
         """Return D·Σw·min_{a∈A(supp b)} [c(b,a) + Σ_z P(z|b,a)·L(b^{a,z})].
 
-        L = max(L_saw, L_FIB, L_lat) (``_lhat``) without witnesses, or ``value`` (a
-        homogeneous lower bound of it, such as ``_lat_or_lc``) when given; with ``wit`` =
+        L = max(L_saw, L_FIB, L_lat) (``_lhat``) without witnesses; with ``wit`` =
         {(a, z): j}, L = L_j (``_lift``: point j alone, the corners alone where no entry is
         given), a lower bound of L_saw, so the value returned is ≤ the one with ``_lhat``.
         None when A = ∅. Homogeneous form: D·C(w,a)/L + Σ_z g_z·L̂(child_z).
         """
         obs = self.problem.obs
-        lhat = value or self._lhat
         best = None
         for a in self._acts(key, w):
             c = sum(k * self.cint[s][a] for s, k in w.items())
             kids = self._update(key, w, a).items()
             if wit is None:
-                r = sum((g * lhat(ck) for ck, (g, _) in kids), Fraction(0))
+                r = sum((g * self._lhat(ck) for ck, (g, _) in kids), Fraction(0))
             else:
                 r = Fraction(0)
                 for ck, (g, _) in kids:
@@ -689,15 +702,13 @@ class BoundsMixin:
             if len({obs[s] for s in w}) != 1:
                 raise Failed(f"{what}: its belief's support mixes observations")
             key = tuple(w.items())
-            self.updates.clear()  # one point's updates serve only its own check
-            if len(self.bplans) > 100_000:
-                self.bplans.clear()
-            tot = sum(w.values())
-            lhs = D * tot * _rat(text)
-            rhs = self._backup(key, w, value=self._lat_or_lc)
-            if rhs is None or lhs <= rhs:
+            self.updates.clear()  # one point's updates and plans serve only its own check
+            self.bplans.clear()  # (each ℓ has its own support)
+            v = _rat(text)
+            if self._passes_lat(key, w, v):
                 continue
-            rhs = self._backup(key, w)
+            tot = sum(w.values())
+            lhs, rhs = D * tot * v, self._backup(key, w)
             if lhs > rhs:
                 raise Failed(f"{what}: value {text} is above its backup {rhs / (D * tot)}")
 

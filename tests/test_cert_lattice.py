@@ -627,3 +627,34 @@ def test_lattice_value_is_below_a_brute_force_optimum():
         rep = recheck("rock1", cert)
         assert rep.verdict == VERIFIED, rep.lines()
         assert v0 <= up and v0 <= res.upper, (float(v0), float(up), float(res.upper))
+
+
+def test_lattice_point_may_lean_on_the_sawtooth():
+    """Coarse levels: the lattice point at b0 given the sawtooth's value there fails the
+    first try (max(Lc, L_lat) at the successors) and passes with the full L."""
+    cert, problem, res = _with_lattice("rocks2", 2)
+    p = _point(cert, problem, _initial_key(problem), [1, 1])
+    p[2] = cert["claim"]["lower"]  # 309/40 > the lattice's own 6.5
+    rep = recheck("rocks2", cert)
+    assert rep.verdict == VERIFIED, rep.lines()
+    ck = _checker("rocks2", cert)
+    ck.latc = {}
+    key = _initial_key(problem)
+    assert not ck._passes_lat(key, dict(key), Fraction(p[2]))
+    p[2] = q(Fraction(p[2]) + Fraction(1, 10))  # above optCost = 7.9
+    assert failed(recheck("rocks2", cert)) == "subsolution-lattice"
+
+
+def test_sawtooth_point_may_lean_on_the_lattice():
+    """A sawtooth point at b0 with the lattice's value (above what the sawtooth alone
+    gives) verifies with the lattice and fails without it."""
+    cert = json.loads(_good())
+    _, problem, _ = _solved("rocks2")
+    (_, b0), = problem.initial_beliefs
+    v0 = cert["claim"]["lower"]
+    cert["subsolution"]["points"].append(
+        {"belief": {problem.state_name(s): q(p) for s, p in b0}, "value": v0})
+    rep = recheck("rocks2", cert)
+    assert rep.verdict == VERIFIED, rep.lines()
+    del cert["subsolution"]["lattice"]
+    assert failed(recheck("rocks2", cert)) == "subsolution-points"
