@@ -14,6 +14,7 @@ JSON (required key deleted, wrong type). Raising ε, or raising a rank, can give
 from __future__ import annotations
 
 import copy
+import json
 import random
 from collections import Counter
 from fractions import Fraction
@@ -569,3 +570,59 @@ def test_state_win_bounds_mutants_are_all_killed():
     assert all(per_op[op] for op in STATEWIN_OPS), [op for op in STATEWIN_OPS if not per_op[op]]
     print(f"\nstate-level bounds mutants: {total}, none VERIFIED; per operator: "
           f"{dict(sorted(per_op.items()))}")
+
+
+# -- the lattice block (tests/test_cert_lattice.py) -----------------------------------------
+# On a complete lattice (every base and level vector of the model listed) each of these
+# kills: a value far above any backup, a changed level index (a duplicate, or out of range),
+# a base moved to another listed non-lattice part (a duplicate), a lattice variable renamed
+# to another model variable or to none, two interior levels swapped, the claim above the
+# lattice's value, and a schema breach. (Lowering a value or nudging a level can give a
+# valid certificate, so those are not generated.)
+LATTICE_OPS = ["lat_value_high", "lat_index", "lat_index_range", "lat_base", "lat_variable",
+               "lat_level_order", "lat_claim_high", "lat_schema"]
+
+
+def mutate_lattice(c, rng: random.Random):
+    c = copy.deepcopy(c)
+    op = rng.choice(LATTICE_OPS)
+    blk = c["subsolution"]["lattice"]
+    pts, m = blk["points"], len(blk["levels"]) - 1
+    p = rng.choice(pts)
+    if op == "lat_value_high":
+        p[2] = _q(Fraction(p[2]) + 1000)
+    elif op == "lat_index":
+        r = rng.randrange(len(p[1]))
+        p[1][r] = rng.choice([j for j in range(m + 1) if j != p[1][r]])
+    elif op == "lat_index_range":
+        p[1][rng.randrange(len(p[1]))] = m + rng.randint(1, 5)
+    elif op == "lat_base":
+        part = p[0].split(",r0=")[0]
+        p[0] = rng.choice([n for n, _, _ in pts if n.split(",r0=")[0] != part])
+    elif op == "lat_variable":
+        blk["variables"][rng.randrange(len(blk["variables"]))] = rng.choice(
+            ["x", "o", "done", "zz"])
+    elif op == "lat_level_order":
+        i = rng.randrange(1, m - 1)
+        blk["levels"][i], blk["levels"][i + 1] = blk["levels"][i + 1], blk["levels"][i]
+    elif op == "lat_claim_high":
+        c["claim"]["lower"] = _q(Fraction(c["claim"]["lower"]) + D)
+    else:
+        rng.choice([lambda: p.pop(), lambda: p[1].append(-1), lambda: blk.pop("levels"),
+                    lambda: blk.__setitem__("variables", ["r0", "r0"])])()
+    return op, c
+
+
+def test_lattice_mutants_are_all_killed():
+    from test_cert_lattice import _good
+    from test_cert_lattice import recheck as lat_recheck
+
+    good = json.loads(_good())
+    assert lat_recheck("rocks2", good).verdict == "VERIFIED"
+    rng = random.Random(20261223)
+    per_op = Counter()
+    for _ in range(32):
+        op, mc = mutate_lattice(good, rng)
+        _assert_rejected(lat_recheck("rocks2", mc), "rocks2", op)
+        per_op[op] += 1
+    assert all(per_op[op] for op in LATTICE_OPS), per_op
