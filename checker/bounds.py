@@ -685,6 +685,11 @@ class BoundsMixin:
         Each point is first tried with max(Lc, L_lat) ≤ L at the successors (``_lat_or_lc``:
         no sawtooth search, a successor that is itself a lattice belief is one lookup);
         passing that implies the check. Only where it fails is the full L evaluated.
+        Speed (session 10, levels {0, 1/2, 1}, values from a float lattice iteration):
+        RockSample[4,4] 2 592 points 0.9 s CPU, [5,5] 12 150 points 4.2 s, [5,7] 109 350
+        points 77 s (under a profiler: 45 % belief updates ``_update``/``_bplan``, 30 %
+        ``_lat_hat`` at 356 000 distinct successors). A zip/math.prod product check did
+        not measurably help (5.3 s against 5.3 s, noisy).
         """
         lat = self.lat
         obs, index, D = self.problem.obs, self.index, self.D
