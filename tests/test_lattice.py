@@ -235,3 +235,52 @@ def test_lattice_off_gives_the_sawtooth_only(monkeypatch):
     on = api.solve(problem, None, epsilon=Fraction(1, 1000), method="bounds", time_limit=3)
     assert on.bounds.stats.get("lattice") and "lattice" not in off.bounds.stats
     assert on.lower >= off.lower or on.lower == on.upper
+
+
+def _cert_and_check(text: str, tmp_path, limit: float = 10):
+    import json
+
+    from surecost.checker.check import check
+    from surecost.grammar import make_problem
+    from surecost.grammar.properties import parse_property
+    from surecost.symbolic.certificate import build_certificate
+
+    path = tmp_path / "m.prism"
+    path.write_text(text)
+    model = load_model(path)
+    res = api.solve(model, None, epsilon=Fraction(1, 1000), method="bounds", time_limit=limit)
+    cert = json.loads(json.dumps(build_certificate(res.problem, path, {}, res)))
+
+    def run(c):
+        def build(consts):
+            return make_problem(load_model(path, consts), parse_property(c["property"]))
+        return check(c, path.read_bytes(), build)
+
+    return res, cert, run
+
+
+def test_lattice_certificate_verifies_and_mutants_do_not(tmp_path):
+    from surecost.checker.check import NOT_VERIFIED, VERIFIED
+
+    res, cert, run = _cert_and_check(tiny_rocks(), tmp_path)
+    lat = cert["subsolution"].get("lattice")
+    assert lat and lat["variables"] == ["r0", "r1"] and lat["points"]
+    rep = run(cert)
+    assert rep.verdict == VERIFIED, rep
+    assert ("subsolution-lattice", "ok", "") in rep.obligations
+    import copy
+
+    # where the claimed lower is the lattice's, the certificate needs the block
+    sub = res.bounds.subsolution
+    assert sub.lattice is not None
+    lat_root = sum(pz * sub.lattice.value(dict(b), sub.corner_value)
+                   for pz, b in res.problem.initial_beliefs)
+    if lat_root == res.lower:
+        bad = copy.deepcopy(cert)
+        del bad["subsolution"]["lattice"]
+        assert run(bad).verdict == NOT_VERIFIED
+    # a point raised by 1 is above its backup
+    bad = copy.deepcopy(cert)
+    top = max(range(len(lat["points"])), key=lambda i: Fraction(lat["points"][i][2]))
+    bad["subsolution"]["lattice"]["points"][top][2] = str(Fraction(lat["points"][top][2]) + 1)
+    assert run(bad).verdict == NOT_VERIFIED
