@@ -95,6 +95,8 @@ def run_row(row, verify: bool, jobs: int = 1) -> dict:
            "gap": gap, "certified": res.certified, "reason": res.reason,
            "epsilon": eps, "limit": limit, "wall": wall, "cpu": cpu,
            "load": w1 - w0, "points": len(res.subsolution.points) if res.subsolution else 0,
+           "lattice": len(getattr(res.subsolution, "lattice", None).points)
+           if getattr(res.subsolution, "lattice", None) is not None else 0,
            "nodes": len(res.fsc.actions) if res.fsc else 0, "verified": None, "jobs": jobs}
     if verify and res.fsc is not None and out["points"] <= 400 and res.problem.n_states <= 200:
         sys.path.insert(0, str(REPO / "tests"))
@@ -104,6 +106,11 @@ def run_row(row, verify: bool, jobs: int = 1) -> dict:
         ok_l = check_subsolution(res.problem, res.win, res.subsolution) == res.lower
         out["verified"] = ok_u and ok_l
     return out
+
+
+def _pts(r) -> str:
+    """Sawtooth points, with the lattice's after a + (symbolic/lattice.py)."""
+    return f"{r['points']} + {r['lattice']} lattice" if r.get("lattice") else str(r["points"])
 
 
 def table(rows: list[dict]) -> str:
@@ -116,7 +123,7 @@ def table(rows: list[dict]) -> str:
             f"| {r['label']} | {r['states']} | {r['epsilon']} | {r['limit']} | "
             f"{r['lower']:.6g} | {r['upper']:.6g} | {gap} | "
             f"{'yes' if r['certified'] else 'no (' + r['reason'] + ')'} | {r['wall']:.1f} | "
-            f"{r['cpu']:.1f} | {r['points']} | {r['nodes']} | {r.get('jobs', 1)} |")
+            f"{r['cpu']:.1f} | {_pts(r)} | {r['nodes']} | {r.get('jobs', 1)} |")
     return "\n".join(lines)
 
 
@@ -134,12 +141,10 @@ processes of the search (`--jobs`; CPU then sums all of them)."""
 
 
 NOTES = """Notes (2026-12-23; each row one run). The noisy Hallway rows were re-run in session 9 at
-ea778e4 (cheaper anchor rounds, 120 000 anchor pairs from a 100 s hard share), the other
-long rows in session 8 at 76b3931 (DAG points, faster upper and lower checks), one at a time
-on an otherwise idle machine (load average 0.4–1.5 at the start of each row), with `--jobs 2`
-(one worker process searching lower points, both cores busy) except RockSample[7,8] (jobs
-1); RockSample[4,4] at 52c480e and the short rows at 28d075e with jobs 1, except F(3)
-(session 8, 2ad4ecc).
+ea778e4 (cheaper anchor rounds, 120 000 anchor pairs from a 100 s hard share), one at a time
+on an otherwise idle machine (load average 0.6–1.3 at their start), with `--jobs 2` (one
+worker process searching lower points, both cores busy); the RockSample rows in session 10
+(below); the short rows at 28d075e with jobs 1, except F(3) (session 8, 2ad4ecc).
 - Fig. 3, the cheese maze and F(3) have a finite reachable belief MDP: the paper's exact
   closure gives the values, which pass the sub-solution check, so lower = upper exactly
   (F(3): 3·2^30 − 2, now 0.4 s CPU: the float value iteration that seeds the exact policy
@@ -167,20 +172,24 @@ on an otherwise idle machine (load average 0.4–1.5 at the start of each row), 
   the same controller), so the 120 000-pair stage (`ANCHOR_LONG` = 100 s of hard share) fits
   the time: 31.03 → 29.20 at 600 s. The upper check re-uses the chain rows of unchanged
   nodes (`bottom.PairCache`): ~1.7× faster, 13 s at 6 000 nodes.
-- RockSample: [4,4] meets 10 % in seconds; [5,5] meets it at 566 s (9.26 %, [17.512,
-  19.134]; session 7: 9.91 % at 580 s). On [5,5] the upper bound (19.13) stops moving
-  after about 30 s while the lower bound keeps rising. [5,7]: 18.8 % ([18.13, 21.53];
-  session 7: 19.9 %). A 54-minute run of [5,7] (session 6, before FIB) reached only
-  [17.78, 21.46] in floats: the lower bound grows about 0.2 per doubling of search there,
-  and the faster lower checks of session 8 (cold check of 13 871 points 19.9 → 12.6 s CPU)
-  did not move it beyond noise; a sawtooth point helps only beliefs whose seven rock
-  marginals nearly match its own. [7,8]: 27.4 % with jobs 1 ([23.99, 30.57]; session 7:
-  27.3 %); jobs 2 cost its upper bound 2 in sessions 5 and 6, so the row is the jobs-1 one
-  (at 120 s in session 8 jobs 2 was not worse).
+- RockSample (session 10, one row each at 2e9f826, load average 1.4–4.5 at their start:
+  the helpers' work was running): **all four meet 10 %**, each stopping at the criterion:
+  [4,4] [15.0, 15.0000016] in 18 s, [5,5] [18.443, 19.270] 4.48 % at 85 s, [5,7] [20.572,
+  21.988] 6.88 % at 186 s, [7,8] [28.713, 30.831] 7.38 % at 319 s (jobs 1). The lower bound is
+  the product lattice's (`symbolic/lattice.py`, the certificate's `lattice` block, obligation
+  `subsolution-lattice`): RockSample's beliefs are products of the rocks' marginals, and the
+  lattice interpolates one rock at a time between the levels {0, 1/2, 1} ([5,7], [7,8]) or
+  {0, 1/20, 1/2, 19/20, 1} ([4,4], [5,5]: the finer set when the whole lattice has ≤ 400 000
+  points) over every lattice belief reachable from the start, valued by float value
+  iteration and then made exact on integers. The lattice's cost, idle machine: [5,7] 109 350
+  points in ~20 s, [7,8] 642 978 points in ~150 s and 6.5 GB. Before (sessions 7–8, the
+  sawtooth alone at 600 s): [5,5] 17.51, [5,7] 18.13, [7,8] 23.99; a sawtooth point helps
+  only beliefs whose marginals all nearly match its own, and [5,7]'s grew about 0.2 per
+  doubling of search (a 54-minute session-6 run reached 17.78).
   Session 5's CLI run of [5,5] with `--cert` gave [17.3962, 19.1336]; its 131 MB certificate
   checked VERIFIED in 100 s with 8.1 GB of memory, before the checker kept its caches per
   point and support (4× less memory on the 12 and 25 MB certificates measured since).
-- Several points per belief (issue 7, session 9; measured, not built). Since optCost is
+- Several points per belief (issue 7, session 9, before the lattice; measured, not built). Since optCost is
   concave, any packing Σ_i λ_i·b_i ≤ b of points is sound (Lc(b) + Σ_i λ_i·δ_i). On the
   13 420 points of a 120 s [5,7] search (jobs 1, float lower 17.006), at the 2 676
   successors of 150 sampled points, the gain over the single-point sawtooth is 0.0074 on
@@ -193,7 +202,7 @@ on an otherwise idle machine (load average 0.4–1.5 at the start of each row), 
   Why greedy adds little: the residual is 0 at the state of the first point's minimum
   ratio, which lies in most points' supports (median λ_2 = 0; median λ_1 = 0.52, 10 %
   below 0.008). The coverage of the points, not their interpolation, holds the bound.
-- Which side of [5,7] is weak (session 9, 120 s, jobs 1): the certified controller (47
+- Which side of [5,7] was weak (session 9, before the lattice; 120 s, jobs 1): the certified controller (47
   nodes, 21.49) simulates at 21.38 ± 0.21 (2 000 plays); one-step lookahead on its own
   values at 21.34 ± 0.42, so no value is lost in its belief tracking (unlike Hallway2's).
   Lookahead on the certified lower bound (15 822 points, sawtooth + FIB) loops forever in
