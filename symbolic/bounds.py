@@ -2494,22 +2494,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     fib = _fib(problem, win, m, fv, corners, 5.0 if deadline is None else max(
         0.1, min(5.0, 0.1 * (deadline - time.monotonic())))) if FIB else None
     stats["t_fib"] = round(time.monotonic() - start, 3)
-    lattice = None
-    if LATTICE:
-        from .lattice import lattice_bound
-
-        ldl = None if deadline is None else time.monotonic() + LATTICE_SHARE * max(
-            0.0, deadline - time.monotonic())
-        try:
-            lattice, lst = lattice_bound(problem, win, corners, ldl)
-        except KeyboardInterrupt:
-            raise
-        stats["lattice"] = lst
-        if lattice is not None and not lattice.points:
-            lattice = None
-    stats["t_lattice"] = round(time.monotonic() - start, 3)
-    base_sub = SubSolution(corners=dict(corners), points=[], fib=fib[0] if fib else None,
-                           lattice=lattice)
+    base_sub = SubSolution(corners=dict(corners), points=[], fib=fib[0] if fib else None)
     best_lower = sum((pz * base_sub.value(dict(b)) for pz, b in problem.initial_beliefs),
                      Fraction(0))
     best_sub = base_sub
@@ -2524,9 +2509,30 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         if progress is not None:
             progress(st)
 
+    # The product lattice (symbolic/lattice.py), where it applies: a lower bound of its own.
+    lattice = None
+    if LATTICE:
+        from .lattice import lattice_bound
+
+        ldl = None if deadline is None else time.monotonic() + LATTICE_SHARE * max(
+            0.0, deadline - time.monotonic())
+        try:
+            lattice, lst = lattice_bound(problem, win, corners, ldl)
+            stats["lattice"] = lst
+        except KeyboardInterrupt:
+            reason = "interrupted"  # (the corner bound stands; nothing else is searched)
+        if lattice is not None and lattice.points:
+            base_sub.lattice = lattice
+            best_lower = max(best_lower, sum((pz * base_sub.value(dict(b))
+                                              for pz, b in problem.initial_beliefs), Fraction(0)))
+            report(0, best_lower, best_upper, True)
+        else:
+            lattice = None
+    stats["t_lattice"] = round(time.monotonic() - start, 3)
+
     # Exact closure when the belief MDP is finite and small.
     try:
-        if not closure or _win_size(win) > 5000:
+        if not closure or _win_size(win) > 5000 or reason == "interrupted":
             raise _Stop  # the exact σ_allow chain (needed by Algorithm 1) would be too big
         from .chain import solve_chain
 

@@ -284,3 +284,15 @@ def test_lattice_certificate_verifies_and_mutants_do_not(tmp_path):
     top = max(range(len(lat["points"])), key=lambda i: Fraction(lat["points"][i][2]))
     bad["subsolution"]["lattice"]["points"][top][2] = str(Fraction(lat["points"][top][2]) + 1)
     assert run(bad).verdict == NOT_VERIFIED
+
+
+def test_ctrl_c_during_the_lattice_keeps_the_certified_start(monkeypatch):
+    problem, win, _ = setup(tiny_rocks())
+
+    def interrupted(*a, **k):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(LT, "lattice_bound", interrupted)
+    res = B.bounds(problem, win, Fraction(1, 100), time_limit=20)
+    assert res.reason == "interrupted" and res.lower <= res.upper
+    assert res.lower > 0  # the corner (or FIB) bound, certified
