@@ -977,7 +977,7 @@ FIB = True  # the lower bound is max(sawtooth, fast informed bound) (A/B runs: F
 # this share of the time limit: RockSample[5,7]'s certified lower bound 18.13 (sawtooth,
 # 600 s) -> 20.57 (lattice, 3 levels, ~20 s). False: A/B runs.
 LATTICE = True
-LATTICE_SHARE = 0.5
+LATTICE_SHARE = 0.6
 
 
 def _fib_plan(problem, good) -> list:

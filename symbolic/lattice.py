@@ -45,7 +45,8 @@ import numpy as np
 MARGIN = 1e-9
 FULL_BASE = 1 << 16  # a base's whole lattice is listed at its first point if no larger
 MAX_POINTS = 800_000
-FINE_POINTS = 400_000  # the finer levels of :func:`initial_lattice` up to this lattice size  # lattice beliefs expanded at most (RockSample[7,8] with 3 levels: 642 978)
+FINE_POINTS = 400_000
+SEC_PER_POINT = 2e-4  # build + iterate + check, one core (RockSample[5,7]: 109 350 points ~20 s)  # the finer levels of :func:`initial_lattice` up to this lattice size  # lattice beliefs expanded at most (RockSample[7,8] with 3 levels: 642 978)
 
 
 @dataclass
@@ -722,6 +723,11 @@ def lattice_bound(problem, win, corners: dict, deadline=None, max_points: int = 
     levels, roots = got
     lat = Lattice(problem, V, levels)
     bd = _Build(problem, win, lat, corners)
+    size = sum(1 for b in bd.bstates if b is not None) * len(levels) ** len(V)
+    if deadline is not None and size * SEC_PER_POINT > deadline - time.monotonic():
+        # it would not finish: a partial lattice values its frontier by 0 and rarely
+        # beats the corner bound, and the time is the search's (RockSample[7,8] at 50 s)
+        return None, f"the lattice ({size} points) would not fit the time"
     for (_, b0), (_, ell) in zip(problem.initial_beliefs, roots):
         bd.point(int(bd.bid[b0[0][0]]), ell)
     bd.run(deadline, max_points)

@@ -296,3 +296,11 @@ def test_ctrl_c_during_the_lattice_keeps_the_certified_start(monkeypatch):
     res = B.bounds(problem, win, Fraction(1, 100), time_limit=20)
     assert res.reason == "interrupted" and res.lower <= res.upper
     assert res.lower > 0  # the corner (or FIB) bound, certified
+
+
+def test_a_lattice_that_would_not_fit_the_time_is_not_built():
+    problem, win, corners = _rs44()
+    import time
+
+    lat, why = LT.lattice_bound(problem, win, corners, deadline=time.monotonic() + 0.5)
+    assert lat is None and "would not fit" in why
