@@ -77,6 +77,11 @@ def setup(text: str):
         path = Path(d) / "tiny.prism"
         path.write_text(text)
         model = load_model(path)
+    return _prepare(model)
+
+
+def _prepare(model):
+    """(problem, Win, exact corners) as ``bounds.bounds`` makes them."""
     problem = api.problem_of(model, None)
     win = api._bounds_state_win(problem, "auto") or api._win(problem, "auto")
     good = B._winning_states(win, problem.target)
@@ -218,13 +223,7 @@ def test_rocksample_4_4_lattice_bound_and_solve():
 
 
 def _rs44():
-    model = load_model(REPO / "benchmarks" / "models" / "rocksample_4_4.prism")
-    problem = api.problem_of(model, None)
-    win = api._bounds_state_win(problem, "auto") or api._win(problem, "auto")
-    good = B._winning_states(win, problem.target)
-    fv = B._float_corners(problem, good, 5.0)
-    corners, _ = B.exact_corners(problem, win, fv)
-    return problem, win, corners
+    return _prepare(load_model(REPO / "benchmarks" / "models" / "rocksample_4_4.prism"))
 
 
 def test_lattice_off_gives_the_sawtooth_only(monkeypatch):
