@@ -46,6 +46,12 @@ _DENSE = 40_000_000  # entries of a dense int64 lookup table (320 MB at most)
 # anchor improvement: the shares of changes tried in a round (0.01: on the noisy Hallway2
 # one more round, 31.59 -> 31.40, after 0.2 and 0.05 both made the root worse)
 FRACS = (1.0, 0.5, 0.2, 0.05, 0.01)
+# anchor improvement: a trial's solve stops as soon as its iterate's root value is above the
+# current one by more than the iterate's error bound (``_AnchorChain.err_bound``); it
+# would be rejected. False: every trial solved to the end (A/B runs). The same controller
+# bit for bit; noisy Hallway2 at 120 000 pairs, 35 rounds to the end (session 10, loaded
+# machine): 24 of the 56 trials stopped early, 106.6 CPU s against 117.9 and 114.2 off.
+SCREEN = True
 
 
 class Kit:
@@ -605,6 +611,10 @@ def preload_arrays(bottom, S: _Supports, ch: _Chain, x: np.ndarray) -> None:
 
 # ---------------------------------------------------------------------------------------
 # Exact check of a finite-state controller.
+
+class _Screened(Exception):
+    """An anchor trial's solve stopped: its root value is worse than the bound."""
+
 
 class Timeout(Exception):
     pass
@@ -1243,18 +1253,36 @@ class _AnchorChain:
         self._matrix = (bad.copy(), got)
         return got
 
-    def solve(self, bad: np.ndarray, x0=None, deadline=None, maxiter: int = 5000):
-        """Float values of the good pairs (inf on bad ones), or None."""
+    def solve(self, bad: np.ndarray, x0=None, deadline=None, maxiter: int = 5000,
+              check=None):
+        """Float values of the good pairs (inf on bad ones), or None. ``check(x, r)`` is
+        called on BiCGSTAB's iterates (good pairs) and their residuals; it may raise."""
         good, A = self.matrix(bad)
         x = np.full(self.N, np.inf)
         if not len(good):
             return x
         x0 = x0[good] if x0 is not None and np.isfinite(x0[good]).all() else None
-        sol = _lin_solve(A, self.c[good], x0, deadline, maxiter)
+        sol = _lin_solve(A, self.c[good], x0, deadline, maxiter, check=check)
         if sol is None or (sol < -1e-9).any():
             return None
         x[good] = sol
         return x
+
+    def err_bound(self, bad: np.ndarray, x: np.ndarray) -> float:
+        """A bound on max |x − x*| over the good pairs (x* the exact values) from the
+        residual ρ = ‖c − A x‖∞: x* = A⁻¹c ≥ c_min·A⁻¹1 (A⁻¹ = Σ Pⁿ ≥ 0, c ≥ 0), so
+        |x − x*| ≤ ρ·A⁻¹1 ≤ ρ·max x*/c_min ≤ ρ·(max x + err)/c_min, i.e. err ≤ ρ·max x /
+        (c_min − ρ); inf when c_min ≤ ρ (real arithmetic: a screen, not a certificate)."""
+        good, A = self.matrix(bad)
+        if not len(good):
+            return 0.0
+        c = self.c[good]
+        xg = x[good]
+        rho = float(np.abs(c - A @ xg).max())
+        cmin = float(c.min())
+        if not cmin > rho:
+            return math.inf
+        return rho * float(np.abs(xg).max()) / (cmin - rho) * (1.0 + 1e-6) + 1e-12
 
     def occupancy(self, bad: np.ndarray, start: np.ndarray, deadline=None, y0=None):
         """Expected visits of every pair from the start distribution (zeros on bad pairs),
@@ -1276,9 +1304,11 @@ def _dot(u: np.ndarray, v: np.ndarray) -> float:
     return float(np.add.reduce(u * v))
 
 
-def _bicgstab(A, b: np.ndarray, x0, deadline, rtol: float = 1e-12, maxiter: int = 5000):
+def _bicgstab(A, b: np.ndarray, x0, deadline, rtol: float = 1e-12, maxiter: int = 5000,
+              check=None):
     """Unpreconditioned BiCGSTAB (van der Vorst) on sparse A; None on breakdown or no
-    convergence. Raises :class:`Timeout` past the deadline."""
+    convergence. Raises :class:`Timeout` past the deadline. ``check(x, r)`` (iterate and
+    its recursive residual) is called every other iteration (it may raise)."""
     x = np.zeros_like(b) if x0 is None else np.array(x0, dtype=float)
     r = b - A @ x
     bn = math.sqrt(_dot(b, b)) or 1.0
@@ -1315,18 +1345,20 @@ def _bicgstab(A, b: np.ndarray, x0, deadline, rtol: float = 1e-12, maxiter: int 
         x = x + alpha * p + omega * s
         r = s - omega * t
         rho = rho1
+        if check is not None and (it & 1):
+            check(x, r)
     return None
 
 
 def _lin_solve(A, rhs: np.ndarray, x0, deadline, maxiter: int = 5000,
-               rtol: float = 1e-12) -> np.ndarray | None:
+               rtol: float = 1e-12, check=None) -> np.ndarray | None:
     """Solve A x = rhs for A = I − P, P a proper substochastic matrix: BiCGSTAB from x0
     (to ‖r‖ ≤ rtol·‖rhs‖), else the iteration x ← rhs + P x (converges), else (small
     systems) a sparse LU. Raises :class:`Timeout` past the deadline."""
     import scipy.sparse as sp
     import scipy.sparse.linalg as spl
 
-    sol = _bicgstab(A, rhs, x0, deadline, rtol=rtol, maxiter=maxiter)
+    sol = _bicgstab(A, rhs, x0, deadline, rtol=rtol, maxiter=maxiter, check=check)
     tol = 1e-8 * (1 + float(np.abs(sol).max())) if sol is not None else 0.0
     if rtol > 1e-12 and sol is not None:  # a loose solve: its own accuracy
         tol = max(tol, 10.0 * rtol * (1.0 + math.sqrt(_dot(rhs, rhs))))
@@ -1697,9 +1729,14 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     cur = stats["root_first"]
     new_act = new_nxt = None
 
-    def _trial(ids):
+    rootw = sum(float(np.abs(r).sum()) for z, r in roots if z in first)
+
+    def _trial(ids, bound=None):
         """The controller with the candidate changes of ``ids`` (minus the nodes left on
-        pairs that cannot reach T), evaluated: (act, nxt, chain, x, bad, #changed) or None."""
+        pairs that cannot reach T), evaluated: (act, nxt, chain, x, bad, #changed) or None.
+        With ``bound`` (and ``SCREEN``): None as well as soon as an iterate of its solve
+        has a root value above ``bound`` by more than the iterate's error bound — the
+        trial would be rejected; the kept trials are solved as without it."""
         t_act, t_nxt = act.copy(), nxt.copy()
         t_act[ids] = new_act[ids]
         t_nxt[ids] = new_nxt[ids]
@@ -1723,9 +1760,25 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         if not on.any():
             return None
         bad2 = core  # no pair left that cannot reach T: none without a finite value
+        check = None
+        if bound is not None and SCREEN and not bad2.any():
+            cmin = float(ch2.c.min())
+
+            def check(xg, r):
+                """Raise _Screened once x's root value minus its error is above bound."""
+                rho = float(np.abs(r).max())  # (the recursive residual: then checked)
+                if not cmin > 2.0 * rho:
+                    return
+                err = 2.0 * rho * float(np.abs(xg).max()) / cmin * rootw
+                v = root_value(xg, ch2)
+                if v - err > bound and v - ch2.err_bound(bad2, xg) * rootw > bound:
+                    stats["screened"] = stats.get("screened", 0) + 1
+                    if _DEBUG:
+                        print("anchor screen", v, err, bound, flush=True)
+                    raise _Screened
         try:
-            x2 = ch2.solve(bad2, x, deadline)
-        except Timeout:
+            x2 = ch2.solve(bad2, x, deadline, check=check)
+        except (Timeout, _Screened):
             return None
         if x2 is None:
             return None
@@ -1813,7 +1866,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             ids = np.nonzero(changed)[0]
             if frac < 1.0:
                 ids = ids[np.argsort(-gain[ids], kind="stable")[:max(1, int(frac * len(ids)))]]
-            got = _trial(ids)
+            got = _trial(ids, cur + 1e-9 * (1 + abs(cur)))
             if got is None:
                 continue
             t_act, t_nxt, ch2, x2, bad2, nchg = got

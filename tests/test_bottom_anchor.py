@@ -320,3 +320,60 @@ def test_chain_matrix_is_kept_for_the_same_bad_pairs_only():
     assert A2 is not A1 and len(g2) == len(g1) - 1 and A2.shape[0] == A1.shape[0] - 1
     bad2[0] = bad[0] = False  # the kept bad pairs are a copy: the caller's array changed
     assert ch.matrix(bad2)[1] is not A2
+
+
+def test_err_bound_covers_the_distance_to_the_exact_values():
+    """``_AnchorChain.err_bound`` (from the residual) bounds max |x − x*| on the good
+    pairs for perturbed values x of a proper anchor chain (x* by a sparse LU)."""
+    import scipy.sparse.linalg as spl
+
+    problem = noisy_tiger()
+    win = _win(problem)
+    m, fv, up, bot, search, fixed = _setup(problem, win)
+    roots = [(b.z, b.x) for _, b in search.roots]
+    ctl = BT.anchor_controller(m, fv, None, fixed, roots, rounds=0)
+    fz = sorted(fixed)
+    fa = [np.asarray(fixed[z][1], dtype=float) for z in fz]
+    ch = BT._AnchorChain(m, ctl.nnode, np.asarray(ctl.z), ctl.act, ctl.nxt, fa,
+                         {z: len(m.cls[z]) for z in m.cls})
+    bad = ch.bad()
+    good, A = ch.matrix(bad)
+    assert len(good)
+    xs = np.asarray(spl.spsolve(A.tocsc(), ch.c[good])).ravel()
+    rng = np.random.default_rng(1)
+    for scale in (1e-9, 1e-6, 1e-3, 1e-1):
+        x = np.full(ch.N, np.inf)
+        x[good] = xs + scale * rng.standard_normal(len(good))
+        err = ch.err_bound(bad, x)
+        assert np.abs(x[good] - xs).max() <= err
+
+
+@settings(max_examples=30, deadline=None,
+          suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(small_pomdps(), hst.booleans())
+def test_screened_trials_keep_the_rounds(problem, with_fixed):
+    """Screening trials (``SCREEN``: a solve stops once its iterate is provably worse at
+    the roots) drops only trials that the full solve rejects too: the same controller,
+    bit for bit."""
+    win = _win(problem)
+    assume(win.almost_sure)
+    got = _setup(problem, win)
+    assume(got is not None)
+    m, fv, up, bot, search, fixed = got
+    roots = [(b.z, b.x) for _, b in search.roots]
+    old = BT.SCREEN
+    try:
+        out = []
+        for rt in (False, True):
+            BT.SCREEN = rt
+            out.append(BT.anchor_controller(m, fv, None, fixed if with_fixed else {}, roots,
+                                            delta=0.2, rounds=10))
+    finally:
+        BT.SCREEN = old
+    a, b = out
+    assume(a is not None)
+    assert b is not None
+    assert a.stats["rounds"] == b.stats["rounds"]
+    assert a.act.tolist() == b.act.tolist() and a.nxt.tolist() == b.nxt.tolist()
+    assert a.stats["root"] == b.stats["root"]
+    assert all(np.array_equal(u, v) for u, v in zip(a.alpha, b.alpha))
