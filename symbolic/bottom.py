@@ -233,6 +233,29 @@ def _reach_back(n: int, src: np.ndarray, dst: np.ndarray, start: np.ndarray) -> 
 # ---------------------------------------------------------------------------------------
 # The support controller.
 
+def _reach_back_csr(P, start: np.ndarray) -> np.ndarray:
+    """:func:`_reach_back` on the edges of the CSR matrix ``P`` (its stored entries): the
+    reversed graph is P's transpose (a linear-time conversion, no sort) plus a vertex n
+    with an edge to every start vertex (noisy Hallway2, 6.8 M edges: 0.05 s against
+    0.17 s to build the reversed graph from the edge lists)."""
+    from scipy.sparse.csgraph import breadth_first_order
+
+    n = P.shape[0]
+    seeds = np.nonzero(start)[0]
+    reach = np.zeros(n, dtype=bool)
+    if not len(seeds):
+        return reach
+    import scipy.sparse as sp
+
+    PT = P.T.tocsr()
+    indptr = np.concatenate([PT.indptr.astype(np.int64), [PT.indptr[-1] + len(seeds)]])
+    indices = np.concatenate([PT.indices.astype(np.int64), seeds])
+    back = sp.csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n + 1, n + 1))
+    got = breadth_first_order(back, n, directed=True, return_predecessors=False)
+    reach[got[got < n]] = True
+    return reach
+
+
 def _lookup(k: np.ndarray, dense, keys: np.ndarray, vals, missing: str) -> np.ndarray:
     """Map the integer keys k through a dense table (entries < 0: absent) when there is
     one, else through the sorted ``keys`` (values ``vals``, or the key's index when None);
@@ -1226,12 +1249,26 @@ class _AnchorChain:
         out = np.bincount(self.src, weights=self.pr, minlength=N)
         self.exitp = out < 1.0 - 1e-12
 
+    def full(self):
+        """P over all pairs (CSR; kept until :meth:`matrix` uses it)."""
+        import scipy.sparse as sp
+
+        P = self.__dict__.get("_full")
+        if P is None:
+            P = self._full = sp.csr_matrix((self.pr, (self.src, self.dst)),
+                                           shape=(self.N, self.N))
+        return P
+
+    def core(self) -> np.ndarray:
+        """Pairs that cannot reach T (nor a fixed node)."""
+        return ~_reach_back_csr(self.full(), self.exitp)
+
     def bad(self) -> np.ndarray:
         """Pairs without a finite value: those that can reach a pair that cannot reach T."""
-        ok = _reach_back(self.N, self.src, self.dst, self.exitp)
+        ok = _reach_back_csr(self.full(), self.exitp)
         if ok.all():
             return ~ok
-        return _reach_back(self.N, self.src, self.dst, ~ok)
+        return _reach_back_csr(self.full(), ~ok)
 
     def matrix(self, bad: np.ndarray):
         """(good pair indices, I − P on the good pairs) — a good pair only reaches good ones.
@@ -1244,11 +1281,15 @@ class _AnchorChain:
             return memo[1]
         N = self.N
         good = np.nonzero(~bad)[0]
-        gi = np.full(N, -1, dtype=np.int64)
-        gi[good] = np.arange(len(good))
-        e = ~bad[self.src]
-        P = sp.csr_matrix((self.pr[e], (gi[self.src[e]], gi[self.dst[e]])),
-                          shape=(len(good), len(good)))
+        if len(good) == N:  # all pairs (the improvement's trials): the same P, no re-indexing
+            P = self.full()
+        else:
+            gi = np.full(N, -1, dtype=np.int64)
+            gi[good] = np.arange(len(good))
+            e = ~bad[self.src]
+            P = sp.csr_matrix((self.pr[e], (gi[self.src[e]], gi[self.dst[e]])),
+                              shape=(len(good), len(good)))
+        self.__dict__.pop("_full", None)
         got = good, (sp.identity(len(good), format="csr") - P).tocsr()
         self._matrix = (bad.copy(), got)
         return got
@@ -1744,7 +1785,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         on[ids] = True
         for _fix in range(30):  # revert the changed nodes on pairs that cannot reach T
             ch2 = _AnchorChain(m, K, zk, t_act, t_nxt, fixed_alpha, dims)
-            core = ~_reach_back(ch2.N, ch2.src, ch2.dst, ch2.exitp)
+            core = ch2.core()
             if not core.any():
                 break
             owner = np.repeat(np.arange(K), np.diff(ch2.off))

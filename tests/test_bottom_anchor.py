@@ -377,3 +377,43 @@ def test_screened_trials_keep_the_rounds(problem, with_fixed):
     assert a.act.tolist() == b.act.tolist() and a.nxt.tolist() == b.nxt.tolist()
     assert a.stats["root"] == b.stats["root"]
     assert all(np.array_equal(u, v) for u, v in zip(a.alpha, b.alpha))
+
+
+@settings(max_examples=60, deadline=None)
+@given(hst.integers(1, 30), hst.integers(0, 2 ** 31 - 1))
+def test_reach_back_on_the_csr_is_the_edge_list_one(n, seed):
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(seed)
+    ne = int(rng.integers(0, 3 * n))
+    src, dst = rng.integers(0, n, ne), rng.integers(0, n, ne)
+    start = rng.random(n) < 0.2
+    P = sp.csr_matrix((rng.random(ne), (src, dst)), shape=(n, n))
+    assert BT._reach_back_csr(P, start).tolist() == BT._reach_back(n, src, dst, start).tolist()
+
+
+def test_all_good_chain_matrix_is_the_reindexed_one():
+    """With no bad pair ``matrix`` builds I − P from the kept full P: the same CSR arrays
+    as through the good-pair re-indexing."""
+    import scipy.sparse as sp
+
+    problem = noisy_tiger()
+    win = _win(problem)
+    m, fv, up, bot, search, fixed = _setup(problem, win)
+    roots = [(b.z, b.x) for _, b in search.roots]
+    ctl = BT.anchor_controller(m, fv, None, fixed, roots, rounds=0)
+    fa = [np.asarray(fixed[z][1], dtype=float) for z in sorted(fixed)]
+    ch = BT._AnchorChain(m, ctl.nnode, np.asarray(ctl.z), ctl.act, ctl.nxt, fa,
+                         {z: len(m.cls[z]) for z in m.cls})
+    bad = ch.bad()
+    assert not bad.any()
+    assert not ch.core().any()
+    good, A = ch.matrix(bad)
+    N = ch.N
+    gi = np.arange(N)
+    P = sp.csr_matrix((ch.pr, (gi[ch.src], gi[ch.dst])), shape=(N, N))
+    B = (sp.identity(N, format="csr") - P).tocsr()
+    assert good.tolist() == list(range(N))
+    assert np.array_equal(A.indptr, B.indptr) and np.array_equal(A.indices, B.indices)
+    assert np.array_equal(A.data, B.data)
+    assert "_full" not in ch.__dict__  # P is not kept once the matrix is built
