@@ -1215,6 +1215,10 @@ class _AnchorChain:
         size = np.array([dims[int(z)] for z in zk], dtype=np.int64)
         self.off = np.concatenate([[0], np.cumsum(size)]).astype(np.int64)
         N = self.N = int(self.off[-1])
+        # pair indices in int32 when they fit (the CSR matrices use int32 then anyway): the
+        # edge lists are 6.8 M long on noisy Hallway2 at 120 000 pairs (55 MB each in int64)
+        idt = np.int32 if N < (1 << 31) - 1 else np.int64
+        offi = self.off.astype(idt)
         c = np.zeros(N)
         const = np.zeros(N)
         src, dst, pr = [], [], []
@@ -1237,14 +1241,16 @@ class _AnchorChain:
                 ia = dest < K
                 if ia.any():
                     Ga, da = G[ia], dest[ia]
-                    src.append((self.off[Ga][:, None] + cc.row[None, :]).ravel())
-                    dst.append((self.off[da][:, None] + cc.col[None, :]).ravel())
+                    src.append((offi[Ga][:, None] + cc.row.astype(idt)[None, :]).ravel())
+                    dst.append((offi[da][:, None] + cc.col.astype(idt)[None, :]).ravel())
                     pr.append(np.tile(cc.data, len(Ga)))
                 for k, f in zip(G[~ia].tolist(), (dest[~ia] - K).tolist()):
                     const[self.off[k]:self.off[k] + d] += mm @ fixed_alpha[f]
             del d
-        cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dtype=dt))
-        self.src, self.dst, self.pr = cat(src, np.int64), cat(dst, np.int64), cat(pr, float)
+        cat = (lambda xs, dt: np.concatenate(xs).astype(dt, copy=False) if xs
+               else np.zeros(0, dtype=dt))
+        self.src, self.dst, self.pr = cat(src, idt), cat(dst, idt), cat(pr, float)
+        del src, dst, pr
         self.c = c + const
         out = np.bincount(self.src, weights=self.pr, minlength=N)
         self.exitp = out < 1.0 - 1e-12

@@ -417,3 +417,22 @@ def test_all_good_chain_matrix_is_the_reindexed_one():
     assert np.array_equal(A.indptr, B.indptr) and np.array_equal(A.indices, B.indices)
     assert np.array_equal(A.data, B.data)
     assert "_full" not in ch.__dict__  # P is not kept once the matrix is built
+
+
+def test_screened_trials_keep_the_controller_on_a_noisy_tiger(monkeypatch):
+    """A case where trials are screened (the random small POMDPs rarely reject a trial):
+    the same controller, bit for bit, as with every trial solved to the end."""
+    problem = noisy_tiger("7/10", 50)
+    win = _win(problem)
+    m, fv, up, bot, search, fixed = _setup(problem, win)
+    roots = [(b.z, b.x) for _, b in search.roots]
+    out = []
+    for on in (False, True):
+        monkeypatch.setattr(BT, "SCREEN", on)
+        out.append(BT.anchor_controller(m, fv, None, fixed, roots, rounds=40, delta=0.05))
+    a, b = out
+    assert a.stats.get("screened", 0) == 0 and b.stats["screened"] > 0
+    assert a.stats["rounds"] == b.stats["rounds"] > 0
+    assert a.act.tolist() == b.act.tolist() and a.nxt.tolist() == b.nxt.tolist()
+    assert a.stats["root"] == b.stats["root"]
+    assert all(np.array_equal(u, v) for u, v in zip(a.alpha, b.alpha))
