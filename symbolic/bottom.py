@@ -52,6 +52,11 @@ FRACS = (1.0, 0.5, 0.2, 0.05, 0.01)
 # bit for bit; noisy Hallway2 at 120 000 pairs, 35 rounds to the end (session 10, loaded
 # machine): 24 of the 56 trials stopped early, 106.6 CPU s against 117.9 and 114.2 off.
 SCREEN = True
+# anchor improvement: a trial's chain re-uses the rows of the current chain's unchanged
+# nodes (``_AnchorChain(base=...)``; the same chain). False: built in full (A/B runs).
+# Noisy Hallway2, 12 rounds at 120 000 pairs: chain builds 2.2 CPU s (P included) against
+# 3.3 s plus ~1.6 s of P builds for the reachability; the same controller bit for bit.
+INCREMENTAL_CHAIN = True
 
 
 class Kit:
@@ -254,6 +259,36 @@ def _reach_back_csr(P, start: np.ndarray) -> np.ndarray:
     got = breadth_first_order(back, n, directed=True, return_predecessors=False)
     reach[got[got < n]] = True
     return reach
+
+
+def _merge_rows(Pold, Pnew, off: np.ndarray, todo: np.ndarray):
+    """The CSR matrix with the rows off[k]..off[k+1] of the nodes k in ``todo`` (sorted)
+    from ``Pnew`` and all other rows from ``Pold`` (both canonical CSR of one shape)."""
+    import scipy.sparse as sp
+
+    ipo, ipn = Pold.indptr, Pnew.indptr
+    inds, data = [], []
+    prev = 0
+    for k in todo.tolist():
+        r0, r1 = int(off[k]), int(off[k + 1])
+        inds += [Pold.indices[ipo[prev]:ipo[r0]], Pnew.indices[ipn[r0]:ipn[r1]]]
+        data += [Pold.data[ipo[prev]:ipo[r0]], Pnew.data[ipn[r0]:ipn[r1]]]
+        prev = r1
+    inds.append(Pold.indices[ipo[prev]:])
+    data.append(Pold.data[ipo[prev]:])
+    n = Pold.shape[0]
+    rmask = np.zeros(n, dtype=bool)
+    for k in todo.tolist():
+        rmask[off[k]:off[k + 1]] = True
+    L = np.where(rmask, np.diff(ipn), np.diff(ipo))
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(L, out=indptr[1:])
+    ind = np.concatenate(inds)
+    if indptr[-1] < (1 << 31) - 1:
+        indptr, ind = indptr.astype(np.int32), ind.astype(np.int32, copy=False)
+    P = sp.csr_matrix((np.concatenate(data), ind, indptr), shape=Pold.shape)
+    P.has_canonical_format = True
+    return P
 
 
 def _lookup(k: np.ndarray, dense, keys: np.ndarray, vals, missing: str) -> np.ndarray:
@@ -1208,12 +1243,23 @@ class AnchorCtl:
 
 class _AnchorChain:
     """Pair chain (anchor node, class state) of an anchor controller; fixed nodes are
-    exits valued by their alpha vectors."""
+    exits valued by their alpha vectors. With ``base`` (a chain of the same anchors) only
+    the rows of the nodes whose action or next nodes differ from base's are built; the
+    others are base's (noisy Hallway2 at 120 000 pairs: a trial changing 68 of the 1365
+    nodes builds its chain in ~0.05 s instead of ~0.3 s). P is kept in CSR form only."""
 
-    def __init__(self, m, K, zk, act, nxt, fixed_alpha, dims):
+    def __init__(self, m, K, zk, act, nxt, fixed_alpha, dims, base=None):
+        import scipy.sparse as sp
+
         self.K = K
-        size = np.array([dims[int(z)] for z in zk], dtype=np.int64)
-        self.off = np.concatenate([[0], np.cumsum(size)]).astype(np.int64)
+        self.act, self.nxt = np.array(act, copy=True), np.array(nxt, copy=True)
+        if base is None:
+            size = np.array([dims[int(z)] for z in zk], dtype=np.int64)
+            self.off = np.concatenate([[0], np.cumsum(size)]).astype(np.int64)
+            todo = np.arange(K)
+        else:
+            self.off = base.off
+            todo = np.nonzero((self.act != base.act) | (self.nxt != base.nxt).any(axis=1))[0]
         N = self.N = int(self.off[-1])
         # pair indices in int32 when they fit (the CSR matrices use int32 then anyway): the
         # edge lists are 6.8 M long on noisy Hallway2 at 120 000 pairs (55 MB each in int64)
@@ -1223,8 +1269,9 @@ class _AnchorChain:
         const = np.zeros(N)
         src, dst, pr = [], [], []
         key = zk.astype(np.int64) * (1 + int(act.max(initial=0))) + act
-        for g in np.unique(key).tolist():
-            G = np.nonzero(key == g)[0]
+        ktodo = key[todo]
+        for g in np.unique(ktodo).tolist():
+            G = todo[ktodo == g]
             z, a = int(zk[G[0]]), int(act[G[0]])
             cost, blocks = m.blocks(z, a)
             d = len(cost)
@@ -1249,21 +1296,30 @@ class _AnchorChain:
             del d
         cat = (lambda xs, dt: np.concatenate(xs).astype(dt, copy=False) if xs
                else np.zeros(0, dtype=dt))
-        self.src, self.dst, self.pr = cat(src, idt), cat(dst, idt), cat(pr, float)
+        src, dst, pr = cat(src, idt), cat(dst, idt), cat(pr, float)
+        out = np.bincount(src, weights=pr, minlength=N)
+        # (a pair's row: the same entries in the same order as in a full build, so the
+        # same sums; P in canonical CSR — sorted columns, no duplicates — is a function of
+        # its entries alone, so the merged P is the full build's)
+        Pn = sp.csr_matrix((pr, (src, dst)), shape=(N, N))
         del src, dst, pr
-        self.c = c + const
-        out = np.bincount(self.src, weights=self.pr, minlength=N)
-        self.exitp = out < 1.0 - 1e-12
+        if base is None:
+            self.c = c + const
+            self.exitp = out < 1.0 - 1e-12
+            self._P = Pn
+            return
+        rmask = np.zeros(N, dtype=bool)
+        for k in todo.tolist():
+            rmask[self.off[k]:self.off[k + 1]] = True
+        self.c = base.c.copy()
+        self.c[rmask] = (c + const)[rmask]
+        self.exitp = base.exitp.copy()
+        self.exitp[rmask] = out[rmask] < 1.0 - 1e-12
+        self._P = _merge_rows(base._P, Pn, self.off, todo)
 
     def full(self):
-        """P over all pairs (CSR; kept until :meth:`matrix` uses it)."""
-        import scipy.sparse as sp
-
-        P = self.__dict__.get("_full")
-        if P is None:
-            P = self._full = sp.csr_matrix((self.pr, (self.src, self.dst)),
-                                           shape=(self.N, self.N))
-        return P
+        """P over all pairs (canonical CSR)."""
+        return self._P
 
     def core(self) -> np.ndarray:
         """Pairs that cannot reach T (nor a fixed node)."""
@@ -1292,10 +1348,10 @@ class _AnchorChain:
         else:
             gi = np.full(N, -1, dtype=np.int64)
             gi[good] = np.arange(len(good))
-            e = ~bad[self.src]
-            P = sp.csr_matrix((self.pr[e], (gi[self.src[e]], gi[self.dst[e]])),
+            Pc = self.full().tocoo()
+            e = ~bad[Pc.row] & ~bad[Pc.col]  # (a good pair only reaches good ones)
+            P = sp.csr_matrix((Pc.data[e], (gi[Pc.row[e]], gi[Pc.col[e]])),
                               shape=(len(good), len(good)))
-        self.__dict__.pop("_full", None)
         got = good, (sp.identity(len(good), format="csr") - P).tocsr()
         self._matrix = (bad.copy(), got)
         return got
@@ -1790,7 +1846,8 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         on = np.zeros(K, dtype=bool)
         on[ids] = True
         for _fix in range(30):  # revert the changed nodes on pairs that cannot reach T
-            ch2 = _AnchorChain(m, K, zk, t_act, t_nxt, fixed_alpha, dims)
+            ch2 = _AnchorChain(m, K, zk, t_act, t_nxt, fixed_alpha, dims,
+                               base=ch if INCREMENTAL_CHAIN else None)
             core = ch2.core()
             if not core.any():
                 break

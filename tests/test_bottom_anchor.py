@@ -392,11 +392,7 @@ def test_reach_back_on_the_csr_is_the_edge_list_one(n, seed):
     assert BT._reach_back_csr(P, start).tolist() == BT._reach_back(n, src, dst, start).tolist()
 
 
-def test_all_good_chain_matrix_is_the_reindexed_one():
-    """With no bad pair ``matrix`` builds I − P from the kept full P: the same CSR arrays
-    as through the good-pair re-indexing."""
-    import scipy.sparse as sp
-
+def _tiger_chain():
     problem = noisy_tiger()
     win = _win(problem)
     m, fv, up, bot, search, fixed = _setup(problem, win)
@@ -405,33 +401,96 @@ def test_all_good_chain_matrix_is_the_reindexed_one():
     fa = [np.asarray(fixed[z][1], dtype=float) for z in sorted(fixed)]
     ch = BT._AnchorChain(m, ctl.nnode, np.asarray(ctl.z), ctl.act, ctl.nxt, fa,
                          {z: len(m.cls[z]) for z in m.cls})
+    return m, ctl, fa, ch, sorted(fixed)
+
+
+def test_all_good_chain_matrix_is_the_reindexed_one():
+    """With no bad pair ``matrix`` builds I − P from the kept P; with bad pairs from the
+    re-indexed good part: the same CSR arrays either way."""
+    import scipy.sparse as sp
+
+    m, ctl, fa, ch, _ = _tiger_chain()
     bad = ch.bad()
     assert not bad.any()
     assert not ch.core().any()
     good, A = ch.matrix(bad)
     N = ch.N
-    gi = np.arange(N)
-    P = sp.csr_matrix((ch.pr, (gi[ch.src], gi[ch.dst])), shape=(N, N))
+    P = ch.full()
     B = (sp.identity(N, format="csr") - P).tocsr()
     assert good.tolist() == list(range(N))
     assert np.array_equal(A.indptr, B.indptr) and np.array_equal(A.indices, B.indices)
     assert np.array_equal(A.data, B.data)
-    assert "_full" not in ch.__dict__  # P is not kept once the matrix is built
+    bad2 = np.zeros(N, dtype=bool)
+    bad2[:3] = True
+    good2, A2 = ch.matrix(bad2)
+    Pd = P.toarray()[np.ix_(good2, good2)]
+    assert np.array_equal(A2.toarray(), np.eye(len(good2)) - Pd)
 
 
-def test_screened_trials_keep_the_controller_on_a_noisy_tiger(monkeypatch):
-    """A case where trials are screened (the random small POMDPs rarely reject a trial):
-    the same controller, bit for bit, as with every trial solved to the end."""
+def _same_chain(a, b):
+    assert a.N == b.N and np.array_equal(a.off, b.off)
+    assert np.array_equal(a.c, b.c) and np.array_equal(a.exitp, b.exitp)
+    Pa, Pb = a.full(), b.full()
+    assert np.array_equal(Pa.indptr, Pb.indptr) and np.array_equal(Pa.indices, Pb.indices)
+    assert np.array_equal(Pa.data, Pb.data)
+
+
+@settings(max_examples=40, deadline=None,
+          suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(small_pomdps(), hst.integers(0, 2 ** 31 - 1), hst.booleans())
+def test_incremental_chain_is_the_full_build(problem, seed, with_fixed):
+    """``_AnchorChain(base=...)`` (rows of the changed nodes only, the rest from base) is
+    the full build bit for bit — P, costs and exits — for random changes of actions and
+    next nodes (anchors, or the fixed node of the class)."""
+    win = _win(problem)
+    assume(win.almost_sure)
+    got = _setup(problem, win)
+    assume(got is not None)
+    m, fv, up, bot, search, fixed = got
+    fixed = fixed if with_fixed else {}
+    roots = [(b.z, b.x) for _, b in search.roots]
+    ctl = BT.anchor_controller(m, fv, None, fixed, roots, rounds=0, delta=0.2)
+    assume(ctl is not None)
+    fz = sorted(fixed)
+    fa = [np.asarray(fixed[z][1], dtype=float) for z in fz]
+    fidx = {z: i for i, z in enumerate(fz)}
+    dims = {z: len(m.cls[z]) for z in m.cls}
+    zk = np.asarray(ctl.z)
+    K = ctl.nnode
+    rng = np.random.default_rng(seed)
+    base = BT._AnchorChain(m, K, zk, ctl.act, ctl.nxt, fa, dims)
+    act, nxt = ctl.act.copy(), ctl.nxt.copy()
+    for _ in range(3):
+        for k in np.nonzero(rng.random(K) < 0.4)[0].tolist():
+            z = int(zk[k])
+            a = int(rng.choice(list(m.enabled[z])))
+            act[k] = a
+            nxt[k] = -1
+            for z2 in m.blocks(z, a)[1]:
+                opts = np.nonzero(zk == z2)[0].tolist() + ([K + fidx[z2]] if z2 in fidx else [])
+                if not opts:
+                    break
+                nxt[k, z2] = int(rng.choice(opts))
+            else:
+                continue
+            act[k], nxt[k] = base.act[k], base.nxt[k]  # no next node to go to: unchanged
+        inc = BT._AnchorChain(m, K, zk, act, nxt, fa, dims, base=base)
+        _same_chain(inc, BT._AnchorChain(m, K, zk, act, nxt, fa, dims))
+        base = inc
+
+
+def test_incremental_chain_on_the_tiger_rounds(monkeypatch):
+    """The anchor rounds with incremental trial chains give the same controller as with
+    full builds (noisy tiger, rounds that change nodes)."""
     problem = noisy_tiger("7/10", 50)
     win = _win(problem)
     m, fv, up, bot, search, fixed = _setup(problem, win)
     roots = [(b.z, b.x) for _, b in search.roots]
     out = []
     for on in (False, True):
-        monkeypatch.setattr(BT, "SCREEN", on)
+        monkeypatch.setattr(BT, "INCREMENTAL_CHAIN", on)
         out.append(BT.anchor_controller(m, fv, None, fixed, roots, rounds=40, delta=0.05))
     a, b = out
-    assert a.stats.get("screened", 0) == 0 and b.stats["screened"] > 0
     assert a.stats["rounds"] == b.stats["rounds"] > 0
     assert a.act.tolist() == b.act.tolist() and a.nxt.tolist() == b.nxt.tolist()
     assert a.stats["root"] == b.stats["root"]
