@@ -822,6 +822,13 @@ class PairCache:
 
 
 INCREMENTAL = True  # certify_fsc with a PairCache re-uses the rows of unchanged nodes (A/B)
+# Memory (session 10, noisy Hallway2 300 s jobs 1, RSS sampled every 0.1 s by phase): the
+# run's peak, 5.8 GB, is in the last upper checks' fsc_pairs_cached (2223 nodes): RSS
+# climbs 3.5 → 5.7 GB within it in 8 s over a search state of ~3.0 GB (the whole
+# bounds() outside the checks: 3.15 GB); the anchor stage peaks at 0.93 GB, the FIB at
+# 0.14 GB. The expansion's per-entry temporaries (``_Stepper``/``_expand``: int64 owner,
+# column, index and data arrays per action; then the int64 concatenations and the
+# stable argsort of the merge) are the candidates; not reduced yet.
 
 
 def _node_sig(nodes: list) -> list:
