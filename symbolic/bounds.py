@@ -125,6 +125,10 @@ ANCHOR_OPTS = {"action": "mls", "explore": "sim", "delta": 0.3, "rounds": 40, "k
 # on, on, off back to back) on [18.97, 30.02], [18.72, 30.01] against off [18.95, 31.06],
 # [19.02, 31.05] (gap 58–60 % against 63–64 %); noisy Hallway at 120 s (share below 100 s:
 # 60 000 pairs) [14.22, 15.68] as before the change. Not measured at 600 s with it on.
+# Session 10 (bottom.SCREEN, the trial chains' rows re-used, reachability on P's CSR): the
+# same controller bit for bit, 35 rounds at 120 000 pairs in 79.5 and 74.2 CPU s against
+# 109.2 and 107.3 (old/new/new/old, ~5 s of it the first solve): ~2.05 s a round, was
+# ~2.95. The 300 s rows were too load-bound to show it (the job got 45–95 % of a core).
 ANCHOR_LONG = 100
 _BIG = 1e300
 FIB_HINT = None  # ``_Lower.hint`` value "L_FIB won at this successor" (rows are ≥ 0; parallel.py
