@@ -46,6 +46,17 @@ _DENSE = 40_000_000  # entries of a dense int64 lookup table (320 MB at most)
 # anchor improvement: the shares of changes tried in a round (0.01: on the noisy Hallway2
 # one more round, 31.59 -> 31.40, after 0.2 and 0.05 both made the root worse)
 FRACS = (1.0, 0.5, 0.2, 0.05, 0.01)
+# anchor improvement: a trial's solve stops as soon as its iterate's root value is above the
+# current one by more than the iterate's error bound (``_AnchorChain.err_bound``); it
+# would be rejected. False: every trial solved to the end (A/B runs). The same controller
+# bit for bit; noisy Hallway2 at 120 000 pairs, 35 rounds to the end (session 10, loaded
+# machine): 24 of the 56 trials stopped early, 106.6 CPU s against 117.9 and 114.2 off.
+SCREEN = True
+# anchor improvement: a trial's chain re-uses the rows of the current chain's unchanged
+# nodes (``_AnchorChain(base=...)``; the same chain). False: built in full (A/B runs).
+# Noisy Hallway2, 12 rounds at 120 000 pairs: chain builds 2.2 CPU s (P included) against
+# 3.3 s plus ~1.6 s of P builds for the reachability; the same controller bit for bit.
+INCREMENTAL_CHAIN = True
 
 
 class Kit:
@@ -226,6 +237,59 @@ def _reach_back(n: int, src: np.ndarray, dst: np.ndarray, start: np.ndarray) -> 
 
 # ---------------------------------------------------------------------------------------
 # The support controller.
+
+def _reach_back_csr(P, start: np.ndarray) -> np.ndarray:
+    """:func:`_reach_back` on the edges of the CSR matrix ``P`` (its stored entries): the
+    reversed graph is P's transpose (a linear-time conversion, no sort) plus a vertex n
+    with an edge to every start vertex (noisy Hallway2, 6.8 M edges: 0.05 s against
+    0.17 s to build the reversed graph from the edge lists)."""
+    from scipy.sparse.csgraph import breadth_first_order
+
+    n = P.shape[0]
+    seeds = np.nonzero(start)[0]
+    reach = np.zeros(n, dtype=bool)
+    if not len(seeds):
+        return reach
+    import scipy.sparse as sp
+
+    PT = P.T.tocsr()
+    indptr = np.concatenate([PT.indptr.astype(np.int64), [PT.indptr[-1] + len(seeds)]])
+    indices = np.concatenate([PT.indices.astype(np.int64), seeds])
+    back = sp.csr_matrix((np.ones(len(indices)), indices, indptr), shape=(n + 1, n + 1))
+    got = breadth_first_order(back, n, directed=True, return_predecessors=False)
+    reach[got[got < n]] = True
+    return reach
+
+
+def _merge_rows(Pold, Pnew, off: np.ndarray, todo: np.ndarray):
+    """The CSR matrix with the rows off[k]..off[k+1] of the nodes k in ``todo`` (sorted)
+    from ``Pnew`` and all other rows from ``Pold`` (both canonical CSR of one shape)."""
+    import scipy.sparse as sp
+
+    ipo, ipn = Pold.indptr, Pnew.indptr
+    inds, data = [], []
+    prev = 0
+    for k in todo.tolist():
+        r0, r1 = int(off[k]), int(off[k + 1])
+        inds += [Pold.indices[ipo[prev]:ipo[r0]], Pnew.indices[ipn[r0]:ipn[r1]]]
+        data += [Pold.data[ipo[prev]:ipo[r0]], Pnew.data[ipn[r0]:ipn[r1]]]
+        prev = r1
+    inds.append(Pold.indices[ipo[prev]:])
+    data.append(Pold.data[ipo[prev]:])
+    n = Pold.shape[0]
+    rmask = np.zeros(n, dtype=bool)
+    for k in todo.tolist():
+        rmask[off[k]:off[k + 1]] = True
+    L = np.where(rmask, np.diff(ipn), np.diff(ipo))
+    indptr = np.zeros(n + 1, dtype=np.int64)
+    np.cumsum(L, out=indptr[1:])
+    ind = np.concatenate(inds)
+    if indptr[-1] < (1 << 31) - 1:
+        indptr, ind = indptr.astype(np.int32), ind.astype(np.int32, copy=False)
+    P = sp.csr_matrix((np.concatenate(data), ind, indptr), shape=Pold.shape)
+    P.has_canonical_format = True
+    return P
+
 
 def _lookup(k: np.ndarray, dense, keys: np.ndarray, vals, missing: str) -> np.ndarray:
     """Map the integer keys k through a dense table (entries < 0: absent) when there is
@@ -606,6 +670,10 @@ def preload_arrays(bottom, S: _Supports, ch: _Chain, x: np.ndarray) -> None:
 # ---------------------------------------------------------------------------------------
 # Exact check of a finite-state controller.
 
+class _Screened(Exception):
+    """An anchor trial's solve stopped: its root value is worse than the bound."""
+
+
 class Timeout(Exception):
     pass
 
@@ -754,6 +822,13 @@ class PairCache:
 
 
 INCREMENTAL = True  # certify_fsc with a PairCache re-uses the rows of unchanged nodes (A/B)
+# Memory (session 10, noisy Hallway2 300 s jobs 1, RSS sampled every 0.1 s by phase): the
+# run's peak, 5.8 GB, is in the last upper checks' fsc_pairs_cached (2223 nodes): RSS
+# climbs 3.5 → 5.7 GB within it in 8 s over a search state of ~3.0 GB (the whole
+# bounds() outside the checks: 3.15 GB); the anchor stage peaks at 0.93 GB, the FIB at
+# 0.14 GB. The expansion's per-entry temporaries (``_Stepper``/``_expand``: int64 owner,
+# column, index and data arrays per action; then the int64 concatenations and the
+# stable argsort of the merge) are the candidates; not reduced yet.
 
 
 def _node_sig(nodes: list) -> list:
@@ -1175,19 +1250,35 @@ class AnchorCtl:
 
 class _AnchorChain:
     """Pair chain (anchor node, class state) of an anchor controller; fixed nodes are
-    exits valued by their alpha vectors."""
+    exits valued by their alpha vectors. With ``base`` (a chain of the same anchors) only
+    the rows of the nodes whose action or next nodes differ from base's are built; the
+    others are base's (noisy Hallway2 at 120 000 pairs: a trial changing 68 of the 1365
+    nodes builds its chain in ~0.05 s instead of ~0.3 s). P is kept in CSR form only."""
 
-    def __init__(self, m, K, zk, act, nxt, fixed_alpha, dims):
+    def __init__(self, m, K, zk, act, nxt, fixed_alpha, dims, base=None):
+        import scipy.sparse as sp
+
         self.K = K
-        size = np.array([dims[int(z)] for z in zk], dtype=np.int64)
-        self.off = np.concatenate([[0], np.cumsum(size)]).astype(np.int64)
+        self.act, self.nxt = np.array(act, copy=True), np.array(nxt, copy=True)
+        if base is None:
+            size = np.array([dims[int(z)] for z in zk], dtype=np.int64)
+            self.off = np.concatenate([[0], np.cumsum(size)]).astype(np.int64)
+            todo = np.arange(K)
+        else:
+            self.off = base.off
+            todo = np.nonzero((self.act != base.act) | (self.nxt != base.nxt).any(axis=1))[0]
         N = self.N = int(self.off[-1])
+        # pair indices in int32 when they fit (the CSR matrices use int32 then anyway): the
+        # edge lists are 6.8 M long on noisy Hallway2 at 120 000 pairs (55 MB each in int64)
+        idt = np.int32 if N < (1 << 31) - 1 else np.int64
+        offi = self.off.astype(idt)
         c = np.zeros(N)
         const = np.zeros(N)
         src, dst, pr = [], [], []
         key = zk.astype(np.int64) * (1 + int(act.max(initial=0))) + act
-        for g in np.unique(key).tolist():
-            G = np.nonzero(key == g)[0]
+        ktodo = key[todo]
+        for g in np.unique(ktodo).tolist():
+            G = todo[ktodo == g]
             z, a = int(zk[G[0]]), int(act[G[0]])
             cost, blocks = m.blocks(z, a)
             d = len(cost)
@@ -1204,24 +1295,49 @@ class _AnchorChain:
                 ia = dest < K
                 if ia.any():
                     Ga, da = G[ia], dest[ia]
-                    src.append((self.off[Ga][:, None] + cc.row[None, :]).ravel())
-                    dst.append((self.off[da][:, None] + cc.col[None, :]).ravel())
+                    src.append((offi[Ga][:, None] + cc.row.astype(idt)[None, :]).ravel())
+                    dst.append((offi[da][:, None] + cc.col.astype(idt)[None, :]).ravel())
                     pr.append(np.tile(cc.data, len(Ga)))
                 for k, f in zip(G[~ia].tolist(), (dest[~ia] - K).tolist()):
                     const[self.off[k]:self.off[k] + d] += mm @ fixed_alpha[f]
             del d
-        cat = (lambda xs, dt: np.concatenate(xs).astype(dt) if xs else np.zeros(0, dtype=dt))
-        self.src, self.dst, self.pr = cat(src, np.int64), cat(dst, np.int64), cat(pr, float)
-        self.c = c + const
-        out = np.bincount(self.src, weights=self.pr, minlength=N)
-        self.exitp = out < 1.0 - 1e-12
+        cat = (lambda xs, dt: np.concatenate(xs).astype(dt, copy=False) if xs
+               else np.zeros(0, dtype=dt))
+        src, dst, pr = cat(src, idt), cat(dst, idt), cat(pr, float)
+        out = np.bincount(src, weights=pr, minlength=N)
+        # (a pair's row: the same entries in the same order as in a full build, so the
+        # same sums; P in canonical CSR — sorted columns, no duplicates — is a function of
+        # its entries alone, so the merged P is the full build's)
+        Pn = sp.csr_matrix((pr, (src, dst)), shape=(N, N))
+        del src, dst, pr
+        if base is None:
+            self.c = c + const
+            self.exitp = out < 1.0 - 1e-12
+            self._P = Pn
+            return
+        rmask = np.zeros(N, dtype=bool)
+        for k in todo.tolist():
+            rmask[self.off[k]:self.off[k + 1]] = True
+        self.c = base.c.copy()
+        self.c[rmask] = (c + const)[rmask]
+        self.exitp = base.exitp.copy()
+        self.exitp[rmask] = out[rmask] < 1.0 - 1e-12
+        self._P = _merge_rows(base._P, Pn, self.off, todo)
+
+    def full(self):
+        """P over all pairs (canonical CSR)."""
+        return self._P
+
+    def core(self) -> np.ndarray:
+        """Pairs that cannot reach T (nor a fixed node)."""
+        return ~_reach_back_csr(self.full(), self.exitp)
 
     def bad(self) -> np.ndarray:
         """Pairs without a finite value: those that can reach a pair that cannot reach T."""
-        ok = _reach_back(self.N, self.src, self.dst, self.exitp)
+        ok = _reach_back_csr(self.full(), self.exitp)
         if ok.all():
             return ~ok
-        return _reach_back(self.N, self.src, self.dst, ~ok)
+        return _reach_back_csr(self.full(), ~ok)
 
     def matrix(self, bad: np.ndarray):
         """(good pair indices, I − P on the good pairs) — a good pair only reaches good ones.
@@ -1234,27 +1350,49 @@ class _AnchorChain:
             return memo[1]
         N = self.N
         good = np.nonzero(~bad)[0]
-        gi = np.full(N, -1, dtype=np.int64)
-        gi[good] = np.arange(len(good))
-        e = ~bad[self.src]
-        P = sp.csr_matrix((self.pr[e], (gi[self.src[e]], gi[self.dst[e]])),
-                          shape=(len(good), len(good)))
+        if len(good) == N:  # all pairs (the improvement's trials): the same P, no re-indexing
+            P = self.full()
+        else:
+            gi = np.full(N, -1, dtype=np.int64)
+            gi[good] = np.arange(len(good))
+            Pc = self.full().tocoo()
+            e = ~bad[Pc.row] & ~bad[Pc.col]  # (a good pair only reaches good ones)
+            P = sp.csr_matrix((Pc.data[e], (gi[Pc.row[e]], gi[Pc.col[e]])),
+                              shape=(len(good), len(good)))
         got = good, (sp.identity(len(good), format="csr") - P).tocsr()
         self._matrix = (bad.copy(), got)
         return got
 
-    def solve(self, bad: np.ndarray, x0=None, deadline=None, maxiter: int = 5000):
-        """Float values of the good pairs (inf on bad ones), or None."""
+    def solve(self, bad: np.ndarray, x0=None, deadline=None, maxiter: int = 5000,
+              check=None):
+        """Float values of the good pairs (inf on bad ones), or None. ``check(x, r)`` is
+        called on BiCGSTAB's iterates (good pairs) and their residuals; it may raise."""
         good, A = self.matrix(bad)
         x = np.full(self.N, np.inf)
         if not len(good):
             return x
         x0 = x0[good] if x0 is not None and np.isfinite(x0[good]).all() else None
-        sol = _lin_solve(A, self.c[good], x0, deadline, maxiter)
+        sol = _lin_solve(A, self.c[good], x0, deadline, maxiter, check=check)
         if sol is None or (sol < -1e-9).any():
             return None
         x[good] = sol
         return x
+
+    def err_bound(self, bad: np.ndarray, x: np.ndarray) -> float:
+        """A bound on max |x − x*| over the good pairs (x* the exact values) from the
+        residual ρ = ‖c − A x‖∞: x* = A⁻¹c ≥ c_min·A⁻¹1 (A⁻¹ = Σ Pⁿ ≥ 0, c ≥ 0), so
+        |x − x*| ≤ ρ·A⁻¹1 ≤ ρ·max x*/c_min ≤ ρ·(max x + err)/c_min, i.e. err ≤ ρ·max x /
+        (c_min − ρ); inf when c_min ≤ ρ (real arithmetic: a screen, not a certificate)."""
+        good, A = self.matrix(bad)
+        if not len(good):
+            return 0.0
+        c = self.c[good]
+        xg = x[good]
+        rho = float(np.abs(c - A @ xg).max())
+        cmin = float(c.min())
+        if not cmin > rho:
+            return math.inf
+        return rho * float(np.abs(xg).max()) / (cmin - rho) * (1.0 + 1e-6) + 1e-12
 
     def occupancy(self, bad: np.ndarray, start: np.ndarray, deadline=None, y0=None):
         """Expected visits of every pair from the start distribution (zeros on bad pairs),
@@ -1276,9 +1414,11 @@ def _dot(u: np.ndarray, v: np.ndarray) -> float:
     return float(np.add.reduce(u * v))
 
 
-def _bicgstab(A, b: np.ndarray, x0, deadline, rtol: float = 1e-12, maxiter: int = 5000):
+def _bicgstab(A, b: np.ndarray, x0, deadline, rtol: float = 1e-12, maxiter: int = 5000,
+              check=None):
     """Unpreconditioned BiCGSTAB (van der Vorst) on sparse A; None on breakdown or no
-    convergence. Raises :class:`Timeout` past the deadline."""
+    convergence. Raises :class:`Timeout` past the deadline. ``check(x, r)`` (iterate and
+    its recursive residual) is called every other iteration (it may raise)."""
     x = np.zeros_like(b) if x0 is None else np.array(x0, dtype=float)
     r = b - A @ x
     bn = math.sqrt(_dot(b, b)) or 1.0
@@ -1315,18 +1455,20 @@ def _bicgstab(A, b: np.ndarray, x0, deadline, rtol: float = 1e-12, maxiter: int 
         x = x + alpha * p + omega * s
         r = s - omega * t
         rho = rho1
+        if check is not None and (it & 1):
+            check(x, r)
     return None
 
 
 def _lin_solve(A, rhs: np.ndarray, x0, deadline, maxiter: int = 5000,
-               rtol: float = 1e-12) -> np.ndarray | None:
+               rtol: float = 1e-12, check=None) -> np.ndarray | None:
     """Solve A x = rhs for A = I − P, P a proper substochastic matrix: BiCGSTAB from x0
     (to ‖r‖ ≤ rtol·‖rhs‖), else the iteration x ← rhs + P x (converges), else (small
     systems) a sparse LU. Raises :class:`Timeout` past the deadline."""
     import scipy.sparse as sp
     import scipy.sparse.linalg as spl
 
-    sol = _bicgstab(A, rhs, x0, deadline, rtol=rtol, maxiter=maxiter)
+    sol = _bicgstab(A, rhs, x0, deadline, rtol=rtol, maxiter=maxiter, check=check)
     tol = 1e-8 * (1 + float(np.abs(sol).max())) if sol is not None else 0.0
     if rtol > 1e-12 and sol is not None:  # a loose solve: its own accuracy
         tol = max(tol, 10.0 * rtol * (1.0 + math.sqrt(_dot(rhs, rhs))))
@@ -1697,17 +1839,23 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
     cur = stats["root_first"]
     new_act = new_nxt = None
 
-    def _trial(ids):
+    rootw = sum(float(np.abs(r).sum()) for z, r in roots if z in first)
+
+    def _trial(ids, bound=None):
         """The controller with the candidate changes of ``ids`` (minus the nodes left on
-        pairs that cannot reach T), evaluated: (act, nxt, chain, x, bad, #changed) or None."""
+        pairs that cannot reach T), evaluated: (act, nxt, chain, x, bad, #changed) or None.
+        With ``bound`` (and ``SCREEN``): None as well as soon as an iterate of its solve
+        has a root value above ``bound`` by more than the iterate's error bound — the
+        trial would be rejected; the kept trials are solved as without it."""
         t_act, t_nxt = act.copy(), nxt.copy()
         t_act[ids] = new_act[ids]
         t_nxt[ids] = new_nxt[ids]
         on = np.zeros(K, dtype=bool)
         on[ids] = True
         for _fix in range(30):  # revert the changed nodes on pairs that cannot reach T
-            ch2 = _AnchorChain(m, K, zk, t_act, t_nxt, fixed_alpha, dims)
-            core = ~_reach_back(ch2.N, ch2.src, ch2.dst, ch2.exitp)
+            ch2 = _AnchorChain(m, K, zk, t_act, t_nxt, fixed_alpha, dims,
+                               base=ch if INCREMENTAL_CHAIN else None)
+            core = ch2.core()
             if not core.any():
                 break
             owner = np.repeat(np.arange(K), np.diff(ch2.off))
@@ -1723,9 +1871,25 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
         if not on.any():
             return None
         bad2 = core  # no pair left that cannot reach T: none without a finite value
+        check = None
+        if bound is not None and SCREEN and not bad2.any():
+            cmin = float(ch2.c.min())
+
+            def check(xg, r):
+                """Raise _Screened once x's root value minus its error is above bound."""
+                rho = float(np.abs(r).max())  # (the recursive residual: then checked)
+                if not cmin > 2.0 * rho:
+                    return
+                err = 2.0 * rho * float(np.abs(xg).max()) / cmin * rootw
+                v = root_value(xg, ch2)
+                if v - err > bound and v - ch2.err_bound(bad2, xg) * rootw > bound:
+                    stats["screened"] = stats.get("screened", 0) + 1
+                    if _DEBUG:
+                        print("anchor screen", v, err, bound, flush=True)
+                    raise _Screened
         try:
-            x2 = ch2.solve(bad2, x, deadline)
-        except Timeout:
+            x2 = ch2.solve(bad2, x, deadline, check=check)
+        except (Timeout, _Screened):
             return None
         if x2 is None:
             return None
@@ -1813,7 +1977,7 @@ def anchor_controller(m, corner: np.ndarray, deadline: float | None, fixed: dict
             ids = np.nonzero(changed)[0]
             if frac < 1.0:
                 ids = ids[np.argsort(-gain[ids], kind="stable")[:max(1, int(frac * len(ids)))]]
-            got = _trial(ids)
+            got = _trial(ids, cur + 1e-9 * (1 + abs(cur)))
             if got is None:
                 continue
             t_act, t_nxt, ch2, x2, bad2, nchg = got

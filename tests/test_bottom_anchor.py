@@ -320,3 +320,178 @@ def test_chain_matrix_is_kept_for_the_same_bad_pairs_only():
     assert A2 is not A1 and len(g2) == len(g1) - 1 and A2.shape[0] == A1.shape[0] - 1
     bad2[0] = bad[0] = False  # the kept bad pairs are a copy: the caller's array changed
     assert ch.matrix(bad2)[1] is not A2
+
+
+def test_err_bound_covers_the_distance_to_the_exact_values():
+    """``_AnchorChain.err_bound`` (from the residual) bounds max |x − x*| on the good
+    pairs for perturbed values x of a proper anchor chain (x* by a sparse LU)."""
+    import scipy.sparse.linalg as spl
+
+    problem = noisy_tiger()
+    win = _win(problem)
+    m, fv, up, bot, search, fixed = _setup(problem, win)
+    roots = [(b.z, b.x) for _, b in search.roots]
+    ctl = BT.anchor_controller(m, fv, None, fixed, roots, rounds=0)
+    fz = sorted(fixed)
+    fa = [np.asarray(fixed[z][1], dtype=float) for z in fz]
+    ch = BT._AnchorChain(m, ctl.nnode, np.asarray(ctl.z), ctl.act, ctl.nxt, fa,
+                         {z: len(m.cls[z]) for z in m.cls})
+    bad = ch.bad()
+    good, A = ch.matrix(bad)
+    assert len(good)
+    xs = np.asarray(spl.spsolve(A.tocsc(), ch.c[good])).ravel()
+    rng = np.random.default_rng(1)
+    for scale in (1e-9, 1e-6, 1e-3, 1e-1):
+        x = np.full(ch.N, np.inf)
+        x[good] = xs + scale * rng.standard_normal(len(good))
+        err = ch.err_bound(bad, x)
+        assert np.abs(x[good] - xs).max() <= err
+
+
+@settings(max_examples=30, deadline=None,
+          suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(small_pomdps(), hst.booleans())
+def test_screened_trials_keep_the_rounds(problem, with_fixed):
+    """Screening trials (``SCREEN``: a solve stops once its iterate is provably worse at
+    the roots) drops only trials that the full solve rejects too: the same controller,
+    bit for bit."""
+    win = _win(problem)
+    assume(win.almost_sure)
+    got = _setup(problem, win)
+    assume(got is not None)
+    m, fv, up, bot, search, fixed = got
+    roots = [(b.z, b.x) for _, b in search.roots]
+    old = BT.SCREEN
+    try:
+        out = []
+        for rt in (False, True):
+            BT.SCREEN = rt
+            out.append(BT.anchor_controller(m, fv, None, fixed if with_fixed else {}, roots,
+                                            delta=0.2, rounds=10))
+    finally:
+        BT.SCREEN = old
+    a, b = out
+    assume(a is not None)
+    assert b is not None
+    assert a.stats["rounds"] == b.stats["rounds"]
+    assert a.act.tolist() == b.act.tolist() and a.nxt.tolist() == b.nxt.tolist()
+    assert a.stats["root"] == b.stats["root"]
+    assert all(np.array_equal(u, v) for u, v in zip(a.alpha, b.alpha))
+
+
+@settings(max_examples=60, deadline=None)
+@given(hst.integers(1, 30), hst.integers(0, 2 ** 31 - 1))
+def test_reach_back_on_the_csr_is_the_edge_list_one(n, seed):
+    import scipy.sparse as sp
+
+    rng = np.random.default_rng(seed)
+    ne = int(rng.integers(0, 3 * n))
+    src, dst = rng.integers(0, n, ne), rng.integers(0, n, ne)
+    start = rng.random(n) < 0.2
+    P = sp.csr_matrix((rng.random(ne), (src, dst)), shape=(n, n))
+    assert BT._reach_back_csr(P, start).tolist() == BT._reach_back(n, src, dst, start).tolist()
+
+
+def _tiger_chain():
+    problem = noisy_tiger()
+    win = _win(problem)
+    m, fv, up, bot, search, fixed = _setup(problem, win)
+    roots = [(b.z, b.x) for _, b in search.roots]
+    ctl = BT.anchor_controller(m, fv, None, fixed, roots, rounds=0)
+    fa = [np.asarray(fixed[z][1], dtype=float) for z in sorted(fixed)]
+    ch = BT._AnchorChain(m, ctl.nnode, np.asarray(ctl.z), ctl.act, ctl.nxt, fa,
+                         {z: len(m.cls[z]) for z in m.cls})
+    return m, ctl, fa, ch, sorted(fixed)
+
+
+def test_all_good_chain_matrix_is_the_reindexed_one():
+    """With no bad pair ``matrix`` builds I − P from the kept P; with bad pairs from the
+    re-indexed good part: the same CSR arrays either way."""
+    import scipy.sparse as sp
+
+    m, ctl, fa, ch, _ = _tiger_chain()
+    bad = ch.bad()
+    assert not bad.any()
+    assert not ch.core().any()
+    good, A = ch.matrix(bad)
+    N = ch.N
+    P = ch.full()
+    B = (sp.identity(N, format="csr") - P).tocsr()
+    assert good.tolist() == list(range(N))
+    assert np.array_equal(A.indptr, B.indptr) and np.array_equal(A.indices, B.indices)
+    assert np.array_equal(A.data, B.data)
+    bad2 = np.zeros(N, dtype=bool)
+    bad2[:3] = True
+    good2, A2 = ch.matrix(bad2)
+    Pd = P.toarray()[np.ix_(good2, good2)]
+    assert np.array_equal(A2.toarray(), np.eye(len(good2)) - Pd)
+
+
+def _same_chain(a, b):
+    assert a.N == b.N and np.array_equal(a.off, b.off)
+    assert np.array_equal(a.c, b.c) and np.array_equal(a.exitp, b.exitp)
+    Pa, Pb = a.full(), b.full()
+    assert np.array_equal(Pa.indptr, Pb.indptr) and np.array_equal(Pa.indices, Pb.indices)
+    assert np.array_equal(Pa.data, Pb.data)
+
+
+@settings(max_examples=40, deadline=None,
+          suppress_health_check=[HealthCheck.filter_too_much, HealthCheck.too_slow])
+@given(small_pomdps(), hst.integers(0, 2 ** 31 - 1), hst.booleans())
+def test_incremental_chain_is_the_full_build(problem, seed, with_fixed):
+    """``_AnchorChain(base=...)`` (rows of the changed nodes only, the rest from base) is
+    the full build bit for bit — P, costs and exits — for random changes of actions and
+    next nodes (anchors, or the fixed node of the class)."""
+    win = _win(problem)
+    assume(win.almost_sure)
+    got = _setup(problem, win)
+    assume(got is not None)
+    m, fv, up, bot, search, fixed = got
+    fixed = fixed if with_fixed else {}
+    roots = [(b.z, b.x) for _, b in search.roots]
+    ctl = BT.anchor_controller(m, fv, None, fixed, roots, rounds=0, delta=0.2)
+    assume(ctl is not None)
+    fz = sorted(fixed)
+    fa = [np.asarray(fixed[z][1], dtype=float) for z in fz]
+    fidx = {z: i for i, z in enumerate(fz)}
+    dims = {z: len(m.cls[z]) for z in m.cls}
+    zk = np.asarray(ctl.z)
+    K = ctl.nnode
+    rng = np.random.default_rng(seed)
+    base = BT._AnchorChain(m, K, zk, ctl.act, ctl.nxt, fa, dims)
+    act, nxt = ctl.act.copy(), ctl.nxt.copy()
+    for _ in range(3):
+        for k in np.nonzero(rng.random(K) < 0.4)[0].tolist():
+            z = int(zk[k])
+            a = int(rng.choice(list(m.enabled[z])))
+            act[k] = a
+            nxt[k] = -1
+            for z2 in m.blocks(z, a)[1]:
+                opts = np.nonzero(zk == z2)[0].tolist() + ([K + fidx[z2]] if z2 in fidx else [])
+                if not opts:
+                    break
+                nxt[k, z2] = int(rng.choice(opts))
+            else:
+                continue
+            act[k], nxt[k] = base.act[k], base.nxt[k]  # no next node to go to: unchanged
+        inc = BT._AnchorChain(m, K, zk, act, nxt, fa, dims, base=base)
+        _same_chain(inc, BT._AnchorChain(m, K, zk, act, nxt, fa, dims))
+        base = inc
+
+
+def test_incremental_chain_on_the_tiger_rounds(monkeypatch):
+    """The anchor rounds with incremental trial chains give the same controller as with
+    full builds (noisy tiger, rounds that change nodes)."""
+    problem = noisy_tiger("7/10", 50)
+    win = _win(problem)
+    m, fv, up, bot, search, fixed = _setup(problem, win)
+    roots = [(b.z, b.x) for _, b in search.roots]
+    out = []
+    for on in (False, True):
+        monkeypatch.setattr(BT, "INCREMENTAL_CHAIN", on)
+        out.append(BT.anchor_controller(m, fv, None, fixed, roots, rounds=40, delta=0.05))
+    a, b = out
+    assert a.stats["rounds"] == b.stats["rounds"] > 0
+    assert a.act.tolist() == b.act.tolist() and a.nxt.tolist() == b.nxt.tolist()
+    assert a.stats["root"] == b.stats["root"]
+    assert all(np.array_equal(u, v) for u, v in zip(a.alpha, b.alpha))
