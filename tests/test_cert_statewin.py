@@ -64,10 +64,19 @@ def rs44_cli(tmp_path_factory):
     """``surecost solve rocksample_4_4.prism --method bounds --cert C`` (state-level rule)."""
     from surecost.cli import main
 
+    from surecost.symbolic import bounds
+
     cert = tmp_path_factory.mktemp("rs44") / "rs44.cert"
-    with _Forced():
-        code = main(["solve", str(RS44), "--method", "bounds", "--time-limit", "20", "-q",
-                     "--cert", str(cert)])
+    # the sawtooth path (points on many supports): with the product lattice RockSample[4,4]
+    # meets ε at once and the certificate has few sawtooth points (tests/test_lattice.py
+    # checks the lattice's certificate on it)
+    was, bounds.LATTICE = bounds.LATTICE, False
+    try:
+        with _Forced():
+            code = main(["solve", str(RS44), "--method", "bounds", "--time-limit", "20", "-q",
+                         "--cert", str(cert)])
+    finally:
+        bounds.LATTICE = was
     return code, cert
 
 

@@ -303,3 +303,16 @@ def test_a_lattice_that_would_not_fit_the_time_is_not_built():
 
     lat, why = LT.lattice_bound(problem, win, corners, deadline=time.monotonic() + 0.5)
     assert lat is None and "would not fit" in why
+
+
+def test_cli_rocksample_4_4_with_the_lattice_certifies_and_checks(tmp_path, capsys):
+    from surecost.cli import main
+
+    cert = tmp_path / "rs44.cert"
+    path = REPO / "benchmarks" / "models" / "rocksample_4_4.prism"
+    assert main(["solve", str(path), "--time-limit", "60", "-q", "--cert", str(cert)]) == 0
+    out = capsys.readouterr().out
+    assert "≈ [15, 15" in out, out  # the lattice's 14.99999998 at the root
+    assert main(["check", str(path), str(cert)]) == 0
+    out = capsys.readouterr().out
+    assert "c subsolution-lattice: ok" in out and out.strip().endswith("s VERIFIED"), out
