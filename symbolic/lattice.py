@@ -204,6 +204,20 @@ def initial_lattice(problem, V) -> tuple[tuple[Fraction, ...], list] | None:
         vals = problem.model.valuations
         for r in V:
             marg.add(sum((p for s, p in items if vals[s][r]), Fraction(0)))
+    # and the marginals one step later (an initial step that draws the hidden variables,
+    # as in benchmarks/models/rocksample_*_step.prism, starts from a single state)
+    for _, b in problem.initial_beliefs:
+        for a in sorted(set.intersection(*(set(problem.succ[s]) for s, _ in b))):
+            post: dict[int, dict[int, Fraction]] = {}
+            for s, p in b:
+                for t, pr in problem.succ[s][a]:
+                    if t not in problem.target:
+                        post.setdefault(problem.obs[t], {})
+                        post[problem.obs[t]][t] = post[problem.obs[t]].get(t, 0) + p * pr
+            for u in post.values():
+                tot = sum(u.values())
+                for r in V:
+                    marg.add(sum((x for t, x in u.items() if vals[t][r]), Fraction(0)) / tot)
     levels = tuple(sorted(marg | {Fraction(0), Fraction(1)}))
     # finer levels where the whole lattice stays small: m/10 and 1 − (1 − m)/10 next to
     # each inner level m (RockSample's checks are 93–98 % accurate: one check moves a

@@ -316,3 +316,15 @@ def test_cli_rocksample_4_4_with_the_lattice_certifies_and_checks(tmp_path, caps
     assert main(["check", str(path), str(cert)]) == 0
     out = capsys.readouterr().out
     assert "c subsolution-lattice: ok" in out and out.strip().endswith("s VERIFIED"), out
+
+
+def test_an_initial_step_that_draws_the_rocks_still_gets_the_lattice():
+    """rocksample_4_4_step.prism starts in one state and draws the rocks in a first step:
+    the levels come from the marginals one step later too."""
+    problem, win, corners = _prepare(load_model(REPO / "benchmarks" / "models"
+                                                / "rocksample_4_4_step.prism"))
+    lat, st_ = LT.lattice_bound(problem, win, corners)
+    assert "1/2" in st_["levels"]
+    sub = SubSolution(corners=dict(corners), points=[], lattice=lat)
+    lo = sum(pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs)
+    assert Fraction(14999, 1000) < lo <= 15
