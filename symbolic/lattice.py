@@ -204,9 +204,11 @@ def initial_lattice(problem, V) -> tuple[tuple[Fraction, ...], list] | None:
         vals = problem.model.valuations
         for r in V:
             marg.add(sum((p for s, p in items if vals[s][r]), Fraction(0)))
-    # and the marginals one step later (an initial step that draws the hidden variables,
-    # as in benchmarks/models/rocksample_*_step.prism, starts from a single state)
-    for _, b in problem.initial_beliefs:
+    # and, when the start knows every factor variable, the marginals one step later (an
+    # initial step that draws the hidden variables, as in rocksample_*_step.prism; with
+    # uncertain starts the next marginals are left to the interpolation: RockSample[5,7]'s
+    # 14 one-check marginals would make 17 levels, 17^7 lattice beliefs a cell)
+    for _, b in problem.initial_beliefs if marg <= {Fraction(0), Fraction(1)} else ():
         for a in sorted(set.intersection(*(set(problem.succ[s]) for s, _ in b))):
             post: dict[int, dict[int, Fraction]] = {}
             for s, p in b:
