@@ -140,11 +140,12 @@ Gap = (upper − lower)/lower. Wall time excludes parsing; CPU includes it. Jobs
 processes of the search (`--jobs`; CPU then sums all of them)."""
 
 
-NOTES = """Notes (2026-12-23; each row one run). The noisy Hallway rows were re-run in session 9 at
-ea778e4 (cheaper anchor rounds, 120 000 anchor pairs from a 100 s hard share), one at a time
-on an otherwise idle machine (load average 0.6–1.3 at their start), with `--jobs 2` (one
-worker process searching lower points, both cores busy); the RockSample rows in session 10
-(below); the short rows at 28d075e with jobs 1, except F(3) (session 8, 2ad4ecc).
+NOTES = """Notes (2026-12-23; each row one run). Noisy Hallway was re-run in session 9 at ea778e4
+(cheaper anchor rounds, 120 000 anchor pairs from a 100 s hard share), noisy Hallway2 in
+session 10 at 7f5b497 (anchor rounds ~30 % cheaper, the same controller), each alone on the
+machine (load average 0.6–1.3 at their start), with `--jobs 2` (one worker process searching
+lower points, both cores busy); the RockSample rows in session 10 (below); the short rows at
+28d075e with jobs 1, except F(3) (session 8, 2ad4ecc).
 - Fig. 3, the cheese maze and F(3) have a finite reachable belief MDP: the paper's exact
   closure gives the values, which pass the sub-solution check, so lower = upper exactly
   (F(3): 3·2^30 − 2, now 0.4 s CPU: the float value iteration that seeds the exact policy
@@ -162,7 +163,7 @@ worker process searching lower points, both cores busy); the RockSample rows in 
   anchors from simulated plays from the roots, most-likely-state actions, nearest-anchor
   transitions, improvement rounds that go on while a round gains ≥ 1 %), then the search's
   nodes, certified on their product chain. Hallway meets 10 % at 158 s (8.26 %, [14.35,
-  15.53]; session 8: 9.04 % at 132 s). Hallway2 is at 47.5 % ([19.80, 29.20]; session 8:
+  15.53]; session 8: 9.04 % at 132 s). Hallway2 is at 47.4 % ([19.82, 29.20], session 10; session 9 47.5 %, session 8:
   55 %, [19.96, 31.03]): its upper bound is the weak side (a simulated one-step-lookahead
   policy averages 27.5 ± 1.1, so optCost ≤ about 27.5). Session 9 found where its controller
   loses: along simulated plays the node it is in is worse than the best node of its class at
@@ -185,7 +186,12 @@ worker process searching lower points, both cores busy); the RockSample rows in 
   points in ~20 s, [7,8] 642 978 points in ~150 s and 6.5 GB. Before (sessions 7–8, the
   sawtooth alone at 600 s): [5,5] 17.51, [5,7] 18.13, [7,8] 23.99; a sawtooth point helps
   only beliefs whose marginals all nearly match its own, and [5,7]'s grew about 0.2 per
-  doubling of search (a 54-minute session-6 run reached 17.78).
+  doubling of search (a 54-minute session-6 run reached 17.78). Certificates of CLI runs
+  (`solve --cert`, then `check`, session 10), all VERIFIED: [5,5] [18.443, 19.134] 18.7 MB,
+  solve 37 s, check 90 s, 0.5 GB; [5,7] (jobs 2) [20.572, 22.332] 19.6 MB, 63 s, 75 s,
+  0.56 GB; [7,8] [28.713, 31.573] 115 MB, 195 s (6.7 GB), 564 s, 2.0 GB. The check is slower
+  than the solve here: the checker recomputes every lattice point's belief updates one by
+  one, the solver batches them per base.
   Session 5's CLI run of [5,5] with `--cert` gave [17.3962, 19.1336]; its 131 MB certificate
   checked VERIFIED in 100 s with 8.1 GB of memory, before the checker kept its caches per
   point and support (4× less memory on the 12 and 25 MB certificates measured since).
