@@ -23,11 +23,12 @@ within a support, A(supp b) ⊆ A(supp b') for supp b' ⊆ supp b): the argument
 ``evidence.py`` for sawtooth points, with this convex combination in place of λ·b_i + rest.
 
 Here the points are the lattice beliefs reachable from the initial beliefs through the
-decompositions of their successors (breadth first, within a budget), valued by float value
-iteration from the corner bound (each iterate is a lower bound), then made exact: rounded
-down with a relative margin and checked exactly against their own rows, a failing point
-lowered to its exact backup and, past a few rounds, dropped (valued by Lc) — its dependants
-re-checked each time, so what is returned passes the check.
+decompositions of their successors (each base's whole lattice at once where it is small,
+within a budget of points and time), valued by float value iteration from the corner bound
+(each iterate is a lower bound), then made exact: rounded down with a relative margin and
+checked exactly against their own rows on integers, a failing point lowered to its exact
+backup and, past a few rounds, dropped (valued by Lc), all rows re-checked each round, so
+what is returned passes the check.
 """
 
 from __future__ import annotations
@@ -121,28 +122,11 @@ class Lattice:
 
 
 def decompose(lat: Lattice, belief: dict):
-    vals = lat.problem.model.valuations
-    V = lat.variables
-    items = list(belief.items())
-    base = lat.base_of(items[0][0])
-    tot = sum(p for _, p in items)
-    marg = [Fraction(0)] * len(V)
-    for s, p in items:
-        if lat.base_of(s) != base:
-            return None
-        val = vals[s]
-        for i, r in enumerate(V):
-            if val[r]:
-                marg[i] += p
-    marg = [m / tot for m in marg]
-    for s, p in items:  # product check
-        val = vals[s]
-        q = Fraction(1)
-        for i, r in enumerate(V):
-            q *= marg[i] if val[r] else 1 - marg[i]
-        if p / tot != q:
-            return None
-    return base, _corners(lat.levels, marg)
+    """:func:`_decompose_int` of an exact belief {state: probability} (as integer weights)."""
+    den = lcm(*(Fraction(p).denominator for p in belief.values()))
+    u = {s: int(Fraction(p) * den) for s, p in belief.items() if p}
+    return _decompose_int(lat, u, sum(u.values()), lat.problem.model.valuations,
+                          lat.variables, lat.levels, lat.index())
 
 
 def _brackets(levels, m):
@@ -355,7 +339,6 @@ class _Build:
             self.cint[st] = v.numerator * (cd // v.denominator)
         self.corners = corners
         self.mpow = self.m1 ** np.arange(k, dtype=np.int64)
-        self.index: dict = {}  # (base id, ℓ code) -> point
         self.keys: list = []  # point -> (base id, ℓ tuple)
         self.pending: dict = {}  # base id -> [point, ...] not yet expanded
         self.queue: list = []  # bases with pending points, FIFO

@@ -105,10 +105,12 @@ def test_slow_certification_still_ends_by_the_time_limit(rs44, monkeypatch):
     assert any(n > 0 for n, _ in calls)
 
 
-def test_ctrl_c_in_the_search_certifies_what_it_found(rs44):
+def test_ctrl_c_in_the_search_certifies_what_it_found(rs44, monkeypatch):
     """Ctrl-C inside a search chunk (no time limit: the first chunk is 20 s) certifies the
     points and nodes found since the last check instead of dropping them; the bounds are
-    sound (exact checks) and a note says what is happening."""
+    sound (exact checks) and a note says what is happening. (The product lattice is off:
+    with it RockSample[4,4] meets even this ε once the interrupted chunk is certified.)"""
+    monkeypatch.setattr(B, "LATTICE", False)
     p, w = rs44
     seen, notes = [], []
 
