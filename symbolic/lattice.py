@@ -46,6 +46,7 @@ import numpy as np
 MARGIN = 1e-9
 FULL_BASE = 1 << 16  # a base's whole lattice is listed at its first point if no larger
 MAX_POINTS = 800_000
+MAX_CELL = 1 << 22  # level vectors of one base at most (its dense table; 3 levels: 13 variables)
 FINE_POINTS = 400_000
 SEC_PER_POINT = 2e-4  # build + iterate + check, one core (RockSample[5,7]: 109 350 points ~20 s)  # the finer levels of :func:`initial_lattice` up to this lattice size  # lattice beliefs expanded at most (RockSample[7,8] with 3 levels: 642 978)
 
@@ -723,6 +724,9 @@ def lattice_bound(problem, win, corners: dict, deadline=None, max_points: int = 
     lat = Lattice(problem, V, levels)
     bd = _Build(problem, win, lat, corners)
     size = sum(1 for b in bd.bstates if b is not None) * len(levels) ** len(V)
+    if len(levels) ** len(V) > MAX_CELL or size > MAX_POINTS:
+        # (the per-base tables are dense over the level vectors and the bit codes)
+        return None, f"the lattice ({size} points, {len(V)} variables) is too large"
     if deadline is not None and size * SEC_PER_POINT > deadline - time.monotonic():
         # it would not finish: a partial lattice values its frontier by 0 and rarely
         # beats the corner bound, and the time is the search's (RockSample[7,8] at 50 s)

@@ -328,3 +328,10 @@ def test_an_initial_step_that_draws_the_rocks_still_gets_the_lattice():
     sub = SubSolution(corners=dict(corners), points=[], lattice=lat)
     lo = sum(pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs)
     assert Fraction(14999, 1000) < lo <= 15
+
+
+def test_a_lattice_too_large_for_its_tables_is_not_built(monkeypatch):
+    problem, win, corners = setup(tiny_rocks())
+    monkeypatch.setattr(LT, "MAX_CELL", 8)  # tiny_rocks: 5 levels, 2 variables = 25 a base
+    lat, why = LT.lattice_bound(problem, win, corners)
+    assert lat is None and "too large" in why
