@@ -603,7 +603,7 @@ class _Build:
                 cat(self.c_tchild, np.int64), coef)
 
 
-def _solve(bd: _Build, deadline=None, tol: float = 1e-10, max_iter: int = 100_000):
+def _solve(bd: _Build, arrays, deadline=None, tol: float = 1e-10, max_iter: int = 100_000):
     """Float value iteration on the rows, from the corner bound (each iterate is a lower
     bound of optCost at the points, up to rounding). Returns (v, arrays for the check)."""
     import scipy.sparse as sp
@@ -612,7 +612,7 @@ def _solve(bd: _Build, deadline=None, tol: float = 1e-10, max_iter: int = 100_00
     sw = np.array([x if x is not None else 0 for x in bd.sw], dtype=float)
     lcf = np.array([float(Fraction(x, s * bd.cden)) if x is not None and s else 0.0
                     for x, s in zip(bd.lc_num, bd.sw)])
-    rp, cost, tr, tc, tco = bd.arrays()
+    rp, cost, tr, tc, tco = arrays
     nr = len(rp)
     if nr == 0:
         return lcf, None
@@ -646,7 +646,7 @@ def _solve(bd: _Build, deadline=None, tol: float = 1e-10, max_iter: int = 100_00
 SHIFT = 40  # certified values are multiples of 2^-SHIFT
 
 
-def _certify(bd: _Build, v: np.ndarray, lcf, passes: int = 8) -> dict:
+def _certify(bd: _Build, arrays, v: np.ndarray, lcf, passes: int = 8) -> dict:
     """Exact: {point: V} (value V/2^SHIFT) such that every listed point passes all its
     rows, V·den ≤ cost·den·2^S + const·den·2^S + Σ coef·den·V_child, unlisted children
     valued by ⌊Lc·2^S⌋ ≤ Lc. Failing points are lowered to their exact backup (floored),
@@ -657,7 +657,7 @@ def _certify(bd: _Build, v: np.ndarray, lcf, passes: int = 8) -> dict:
            for x, s in zip(bd.lc_num, bd.sw)]
     floorlc = np.array([x if x is not None else 0 for x in lcV], dtype=object)
     expanded = np.zeros(n, dtype=bool)
-    rp0, cost0, tr0, tc0, tco0 = bd.arrays()
+    rp0, cost0, tr0, tc0, tco0 = arrays
     expanded[rp0] = True
     V = floorlc.copy()
     listed = np.zeros(n, dtype=bool)
@@ -735,11 +735,12 @@ def lattice_bound(problem, win, corners: dict, deadline=None, max_points: int = 
         bd.point(int(bd.bid[b0[0][0]]), ell)
     bd.run(deadline, max_points)
     t1 = time.monotonic()
-    v, lcf = _solve(bd, deadline)
+    arrays = bd.arrays()  # (once: the concatenation is large, RockSample[7,8] ~17 M terms)
+    v, lcf = _solve(bd, arrays, deadline)
     t2 = time.monotonic()
     if lcf is None:
         return None, "no rows"
-    exact = _certify(bd, v, lcf)
+    exact = _certify(bd, arrays, v, lcf)
     t3 = time.monotonic()
     sc = 1 << SHIFT
     lat.points = {(bd.bkeys_full(b), ell): Fraction(x, sc)
