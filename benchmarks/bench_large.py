@@ -158,8 +158,8 @@ def worker_ours(name: str, budget: float, engine: str = "bdd", method: str = "pa
         return
 
     def progress(step):  # iteration.Step (paper) or bounds.BoundsStep (bounds)
-        if not getattr(step, "certified", True):
-            return  # search floats, not certified bounds
+        if not getattr(step, "certified", True) or getattr(step, "stage", ""):
+            return  # search floats, or a stage's message: no new bounds
         get = lambda *names: next((getattr(step, n) for n in names if hasattr(step, n)), None)
         emit(stage="step", k=step.k, lower=float(get("T", "lower")),
              upper=float(get("upper_exact", "upper")), upper_paper=_f(get("upper_paper")),

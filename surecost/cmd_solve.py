@@ -177,7 +177,9 @@ class _Progress(ProgressLine):
     def __call__(self, st) -> None:
         if not self.enabled:
             return
-        if hasattr(st, "gap"):  # --method bounds (symbolic/bounds.py)
+        if getattr(st, "stage", ""):  # a stage of --method bounds with its own message
+            msg = f"{st.stage}; certified lower={st.lower:.8g} {st.seconds:.2f}s"
+        elif hasattr(st, "gap"):  # --method bounds (symbolic/bounds.py)
             rel = st.gap / st.lower if st.lower > 0 else float("inf")
             msg = (f"trials={st.k} lower={st.lower:.8g} upper={st.upper:.8g} "
                    f"gap={st.gap:.4g} ({100 * rel:.3g}%) points={st.points} "

@@ -147,6 +147,7 @@ class BoundsStep:
     points: int = 0
     nodes: int = 0
     certified: bool = False  # the bounds are exact certified values (else search floats)
+    stage: str = ""  # a stage's own progress message (e.g. the lattice's); bounds unchanged
 
     @property
     def gap(self) -> float:
@@ -2520,8 +2521,14 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
 
         ldl = None if deadline is None else time.monotonic() + LATTICE_SHARE * max(
             0.0, deadline - time.monotonic())
+        def stage(msg: str) -> None:
+            if progress is not None:
+                hi = float(best_upper) if best_upper != math.inf else math.inf
+                progress(BoundsStep(0, float(best_lower), hi, time.monotonic() - start,
+                                    certified=True, stage=msg))
+
         try:
-            lattice, lst = lattice_bound(problem, win, corners, ldl)
+            lattice, lst = lattice_bound(problem, win, corners, ldl, progress=stage)
             stats["lattice"] = lst
         except KeyboardInterrupt:
             reason = "interrupted"  # (the corner bound stands; nothing else is searched)

@@ -45,10 +45,11 @@ import numpy as np
 # are ≥ 1, so the shrink leaves slack ≥ MARGIN·v − residual at every row).
 MARGIN = 1e-9
 FULL_BASE = 1 << 16  # a base's whole lattice is listed at its first point if no larger
-MAX_POINTS = 800_000
+MAX_POINTS = 800_000  # lattice beliefs expanded at most (RockSample[7,8] with 3 levels: 642 978)
 MAX_CELL = 1 << 22  # level vectors of one base at most (its dense table; 3 levels: 13 variables)
-FINE_POINTS = 400_000
-SEC_PER_POINT = 2e-4  # build + iterate + check, one core (RockSample[5,7]: 109 350 points ~20 s)  # the finer levels of :func:`initial_lattice` up to this lattice size  # lattice beliefs expanded at most (RockSample[7,8] with 3 levels: 642 978)
+FINE_POINTS = 400_000  # the finer levels of :func:`initial_lattice` up to this lattice size
+SEC_PER_POINT = 2e-4  # build + iterate + check, one core (RockSample[5,7]: 109 350 points ~20 s)
+TICK = 1.0  # seconds between progress messages
 
 
 @dataclass
@@ -175,9 +176,24 @@ def factor_variables(problem) -> tuple[int, ...]:
     return tuple(sorted(hidden))
 
 
-def initial_lattice(problem, V) -> tuple[tuple[Fraction, ...], list] | None:
-    """Levels {0, 1} ∪ the initial beliefs' marginals, and the initial points; None when an
-    initial belief is not a product over V."""
+def count_bases(problem, V) -> int:
+    """The number of bases (valuations off V) of the non-target states."""
+    vals = np.asarray(problem.model.valuations, dtype=np.int64)
+    keep = np.ones(len(vals), dtype=bool)
+    keep[list(problem.target)] = False
+    off = [i for i in range(vals.shape[1]) if i not in set(V)]
+    if not keep.any():
+        return 0
+    if not off:
+        return 1
+    return len(np.unique(vals[keep][:, off], axis=0))
+
+
+def initial_lattice(problem, V, nbases: int | None = None) -> list | None:
+    """Candidate lattices, finest first: [(levels, initial points), ...] with levels
+    {0, 1} ∪ the initial beliefs' marginals (the last candidate) and, first, the same with
+    finer levels when that lattice has at most FINE_POINTS points; None when an initial
+    belief is not a product over V. ``nbases``: :func:`count_bases` (computed if None)."""
     lat = Lattice(problem, V, (Fraction(0), Fraction(1)))
     marg = set()
     for _, b in problem.initial_beliefs:
@@ -212,17 +228,21 @@ def initial_lattice(problem, V) -> tuple[tuple[Fraction, ...], list] | None:
     # 1/20 and 19/20 18.44; the certified sawtooth alone reaches 17.51 in 600 s.
     inner = [m for m in levels if 0 < m < 1]
     fine = tuple(sorted(set(levels) | {m / 10 for m in inner} | {1 - (1 - m) / 10 for m in inner}))
-    nb = len({lat.base_of(s) for s in range(problem.n_states) if s not in problem.target})
+    nb = count_bases(problem, V) if nbases is None else nbases
+    cands = [levels]
     if len(fine) > len(levels) and nb * len(fine) ** len(V) <= FINE_POINTS:
-        levels = fine
-    lat.levels = levels
-    roots = []
-    for _, b in problem.initial_beliefs:
-        dec = lat.decompose(dict(b))
-        if dec is None or len(dec[1]) != 1:
-            return None
-        roots.append((dec[0], dec[1][0][1]))
-    return levels, roots
+        cands.insert(0, fine)
+    out = []
+    for lv in cands:
+        lat.levels = lv
+        roots = []
+        for _, b in problem.initial_beliefs:
+            dec = lat.decompose(dict(b))
+            if dec is None or len(dec[1]) != 1:
+                return None
+            roots.append((dec[0], dec[1][0][1]))
+        out.append((lv, roots))
+    return out
 
 
 def _decompose_int(lat, u: dict, n: int, vals, V, levels, idx_of):
@@ -394,9 +414,11 @@ class _Build:
             got = tab[codes]
         return got[:n_asked]
 
-    def run(self, deadline=None, max_points: int = MAX_POINTS) -> None:
+    def run(self, deadline=None, max_points: int = MAX_POINTS, tick=None) -> None:
         qi = 0
         while qi < len(self.queue):
+            if tick is not None:
+                tick(lambda: f"lattice: {len(self.keys)} points, {self.expanded} expanded")
             if len(self.keys) > max_points or (deadline is not None
                                                 and time.monotonic() > deadline):
                 return
@@ -594,6 +616,10 @@ class _Build:
         self.c_tchild.append(np.asarray(children, dtype=np.int64))
         self.c_tcoef.append(np.asarray(coefs))
 
+    def drop_chunks(self) -> None:
+        """Free the row chunks once :meth:`arrays` has concatenated them."""
+        self.c_pt, self.c_cost, self.c_trow, self.c_tchild, self.c_tcoef = [], [], [], [], []
+
     def arrays(self):
         """(row point, row cost·den, term row, term child, term coefficient·den)."""
         cat = lambda cs, dt: np.concatenate(cs) if cs else np.zeros(0, dtype=dt)  # noqa: E731
@@ -603,7 +629,8 @@ class _Build:
                 cat(self.c_tchild, np.int64), coef)
 
 
-def _solve(bd: _Build, arrays, deadline=None, tol: float = 1e-10, max_iter: int = 100_000):
+def _solve(bd: _Build, arrays, deadline=None, tol: float = 1e-10, max_iter: int = 100_000,
+           tick=None):
     """Float value iteration on the rows, from the corner bound (each iterate is a lower
     bound of optCost at the points, up to rounding). Returns (v, arrays for the check)."""
     import scipy.sparse as sp
@@ -630,7 +657,11 @@ def _solve(bd: _Build, arrays, deadline=None, tol: float = 1e-10, max_iter: int 
     starts = np.flatnonzero(np.r_[True, rp[1:] != rp[:-1]])
     pts = rp[starts]
     v = lcf.copy()
-    for _ in range(max_iter):
+    d = math.inf
+    for it in range(max_iter):
+        if tick is not None:
+            tick(lambda: f"lattice: value iteration, {len(pts)} points, sweep {it}, "
+                         f"root {v[0]:.8g}, change {d:.2g}")
         best = np.minimum.reduceat(rc + M @ v, starts)
         new = v.copy()
         new[pts] = np.maximum(lcf[pts], best)
@@ -644,13 +675,15 @@ def _solve(bd: _Build, arrays, deadline=None, tol: float = 1e-10, max_iter: int 
 
 
 SHIFT = 40  # certified values are multiples of 2^-SHIFT
+CHUNK = 1 << 21  # terms multiplied at once in the exact check
 
 
-def _certify(bd: _Build, arrays, v: np.ndarray, lcf, passes: int = 8) -> dict:
+def _certify(bd: _Build, arrays, v: np.ndarray, lcf, passes: int = 8, tick=None) -> dict:
     """Exact: {point: V} (value V/2^SHIFT) such that every listed point passes all its
     rows, V·den ≤ cost·den·2^S + const·den·2^S + Σ coef·den·V_child, unlisted children
     valued by ⌊Lc·2^S⌋ ≤ Lc. Failing points are lowered to their exact backup (floored),
     and dropped (unlisted) once that is not above Lc or after ``passes`` lowerings."""
+    tick = tick or (lambda msg: None)
     n = len(bd.keys)
     sc = 1 << SHIFT
     lcV = [None if x is None or not s else (x * sc) // (s * bd.cden)
@@ -681,24 +714,30 @@ def _certify(bd: _Build, arrays, v: np.ndarray, lcf, passes: int = 8) -> dict:
         x = k * den[i] * sc
         base[i] += x.numerator // x.denominator
     tr = inv[tr0]
-    tc = tc0
-    tco = tco0.astype(object)
     tord = np.argsort(tr, kind="stable")
-    tr, tc, tco = tr[tord], tc[tord], tco[tord]
+    tr, tc, tco = tr[tord], tc0[tord], tco0[tord]  # (tco stays int64 where it is)
+    del tord
     tries = np.zeros(n, dtype=np.int64)
-    for _ in range(passes + 50):
+    lowered = 0
+    for it in range(passes + 50):
+        tick(lambda: f"lattice: exact check, pass {it}, {lowered} values lowered")
         rhs = base.copy()
-        if len(tr):
-            prod = tco * V[tc]
-            seg = np.flatnonzero(np.r_[True, tr[1:] != tr[:-1]])
-            sums = np.add.reduceat(prod, seg)
-            rhs[tr[seg]] += sums
+        # Σ coef·V_child per row, in chunks of terms: the Python-integer products of all
+        # terms at once took ~1.5 GB on RockSample[7,8] (~17 M terms); a row cut by a chunk
+        # boundary gets its two partial sums added one after the other
+        for a in range(0, len(tr), CHUNK):
+            trc = tr[a:a + CHUNK]
+            prod = tco[a:a + CHUNK].astype(object) * V[tc[a:a + CHUNK]]
+            seg = np.flatnonzero(np.r_[True, trc[1:] != trc[:-1]])
+            rhs[trc[seg]] += np.add.reduceat(prod, seg)
+            del prod
         # per point: min over rows of rhs // den (the largest V passing every row)
         cap = np.array([x // d for x, d in zip(rhs.tolist(), den.tolist())], dtype=object)
         best = np.minimum.reduceat(cap, starts)
         bad = listed[pts] & (V[pts] > best)
         if not bad.any():
             break
+        lowered += int(bad.sum())
         for j, bj in zip(pts[bad].tolist(), best[bad].tolist()):
             tries[j] += 1
             if tries[j] > passes or bj <= floorlc[j]:
@@ -711,36 +750,64 @@ def _certify(bd: _Build, arrays, v: np.ndarray, lcf, passes: int = 8) -> dict:
     return {j: int(V[j]) for j in np.flatnonzero(listed).tolist()}
 
 
-def lattice_bound(problem, win, corners: dict, deadline=None, max_points: int = MAX_POINTS):
-    """Return (Lattice with exact points, stats), or (None, reason) when it does not apply."""
+class _Ticker:
+    """``progress(msg)`` at most once per TICK seconds (``msg`` a callable: built only then)."""
+
+    def __init__(self, progress):
+        self.progress = progress
+        self.next = time.monotonic() + TICK
+
+    def __call__(self, msg) -> None:
+        if self.progress is not None and time.monotonic() >= self.next:
+            self.progress(msg())
+            self.next = time.monotonic() + TICK
+
+
+def lattice_bound(problem, win, corners: dict, deadline=None, max_points: int = MAX_POINTS,
+                  progress=None):
+    """Return (Lattice with exact points, stats), or (None, reason) when it does not apply.
+    ``progress(msg)``: a one-line message about the stage, at most once a second.
+
+    The finest candidate lattice (:func:`initial_lattice`) that passes the size guards and
+    whose predicted time fits before ``deadline`` is built; when none does, none is
+    (RockSample[5,5] at 50 s: its 5-level lattice, 156 250 points, is predicted too slow
+    for the share, the 3-level one, 12 150 points, is not)."""
     t0 = time.monotonic()
     V = factor_variables(problem)
     if not V:
         return None, "no hidden boolean variables"
-    got = initial_lattice(problem, V)
-    if got is None:
+    nb = count_bases(problem, V)
+    cands = initial_lattice(problem, V, nb)
+    if cands is None:
         return None, "an initial belief is not a product over the hidden variables"
-    levels, roots = got
+    why = ""
+    for levels, roots in cands:
+        size = nb * len(levels) ** len(V)
+        if len(levels) ** len(V) > MAX_CELL or size > MAX_POINTS:
+            # (the per-base tables are dense over the level vectors and the bit codes)
+            why = f"the lattice ({size} points, {len(V)} variables) is too large"
+        elif deadline is not None and size * SEC_PER_POINT > deadline - time.monotonic():
+            # it would not finish: a partial lattice values its frontier by 0 and rarely
+            # beats the corner bound, and the time is the search's (RockSample[7,8] at 50 s)
+            why = f"the lattice ({size} points) would not fit the time"
+        else:
+            break
+    else:
+        return None, why
+    tick = _Ticker(progress)
     lat = Lattice(problem, V, levels)
     bd = _Build(problem, win, lat, corners)
-    size = sum(1 for b in bd.bstates if b is not None) * len(levels) ** len(V)
-    if len(levels) ** len(V) > MAX_CELL or size > MAX_POINTS:
-        # (the per-base tables are dense over the level vectors and the bit codes)
-        return None, f"the lattice ({size} points, {len(V)} variables) is too large"
-    if deadline is not None and size * SEC_PER_POINT > deadline - time.monotonic():
-        # it would not finish: a partial lattice values its frontier by 0 and rarely
-        # beats the corner bound, and the time is the search's (RockSample[7,8] at 50 s)
-        return None, f"the lattice ({size} points) would not fit the time"
     for (_, b0), (_, ell) in zip(problem.initial_beliefs, roots):
         bd.point(int(bd.bid[b0[0][0]]), ell)
-    bd.run(deadline, max_points)
+    bd.run(deadline, max_points, tick)
     t1 = time.monotonic()
     arrays = bd.arrays()  # (once: the concatenation is large, RockSample[7,8] ~17 M terms)
-    v, lcf = _solve(bd, arrays, deadline)
+    bd.drop_chunks()
+    v, lcf = _solve(bd, arrays, deadline, tick=tick)
     t2 = time.monotonic()
     if lcf is None:
         return None, "no rows"
-    exact = _certify(bd, arrays, v, lcf)
+    exact = _certify(bd, arrays, v, lcf, tick=tick)
     t3 = time.monotonic()
     sc = 1 << SHIFT
     lat.points = {(bd.bkeys_full(b), ell): Fraction(x, sc)

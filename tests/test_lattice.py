@@ -301,8 +301,62 @@ def test_a_lattice_that_would_not_fit_the_time_is_not_built():
     problem, win, corners = _rs44()
     import time
 
-    lat, why = LT.lattice_bound(problem, win, corners, deadline=time.monotonic() + 0.5)
+    # even the coarse lattice (32 bases × 3^4 = 2 592 points, ~0.5 s predicted) does not fit
+    lat, why = LT.lattice_bound(problem, win, corners, deadline=time.monotonic() + 0.2)
     assert lat is None and "would not fit" in why
+
+
+def test_the_coarse_lattice_is_built_when_the_fine_one_would_not_fit(monkeypatch):
+    problem, win, corners = _rs44()
+    import time
+
+    cands = LT.initial_lattice(problem, LT.factor_variables(problem))
+    assert [[str(x) for x in lv] for lv, _ in cands] == [
+        ["0", "1/20", "1/2", "19/20", "1"], ["0", "1/2", "1"]]
+    assert LT.count_bases(problem, LT.factor_variables(problem)) == 32
+    # at 0.01 s a point the fine lattice (20 000 points) is predicted at 200 s, the coarse
+    # one at 26 s (a prediction, so the test does not depend on the machine's speed)
+    monkeypatch.setattr(LT, "SEC_PER_POINT", 0.01)
+    lat, st_ = LT.lattice_bound(problem, win, corners, deadline=time.monotonic() + 100)
+    assert lat is not None and st_["levels"] == ["0", "1/2", "1"], st_
+    assert st_["points"] == 2592
+    assert plain_check(problem, win, lat, corners) == len(lat.points) > 0
+    sub = SubSolution(corners=dict(corners), points=[], lattice=lat)
+    lo = sum(pz * sub.value(dict(b)) for pz, b in problem.initial_beliefs)
+    lc = sum(pz * sub.corner_value(dict(b)) for pz, b in problem.initial_beliefs)
+    assert lc < lo <= 15
+
+
+def test_the_exact_check_in_chunks_gives_the_same_values(monkeypatch):
+    """Rows cut by a chunk boundary of the terms get both partial sums."""
+    problem, win, corners = setup(tiny_rocks())
+    lat, _ = LT.lattice_bound(problem, win, corners)
+    for chunk in (1, 7, 64):
+        monkeypatch.setattr(LT, "CHUNK", chunk)
+        lat2, _ = LT.lattice_bound(problem, win, corners)
+        assert lat2.points == lat.points
+
+
+def test_the_lattice_reports_its_progress(monkeypatch):
+    problem, win, corners = setup(tiny_rocks())
+    monkeypatch.setattr(LT, "TICK", 0.0)
+    msgs = []
+    LT.lattice_bound(problem, win, corners, progress=msgs.append)
+    assert any(m.startswith("lattice: ") and "points" in m for m in msgs), msgs
+    assert any("value iteration" in m for m in msgs) and any("exact check" in m for m in msgs)
+    # through the solve and the CLI's progress line: the stage's message and the certified
+    # lower bound so far (the corners' or FIB's)
+    steps = []
+    B.bounds(problem, win, Fraction(1, 100), time_limit=20, progress=steps.append)
+    staged = [s for s in steps if s.stage]
+    assert staged and all(s.certified and s.k == 0 for s in staged)
+    from surecost.cmd_solve import _Progress
+
+    shown = []
+    line = _Progress(True)
+    line.show = shown.append
+    line(staged[0])
+    assert shown[0].startswith("lattice: ") and "certified lower=" in shown[0], shown
 
 
 def test_cli_rocksample_4_4_with_the_lattice_certifies_and_checks(tmp_path, capsys):
