@@ -32,8 +32,9 @@ REJECTED = {
     "prism/prism-examples/pomdps/crypt/crypt5.prism":
         ("range", "gives guess=4, outside its range [0..3]"),
 }
-# Built by hand, too large for the unit suite (215041 states; 110 s here): parsed only.
-TOO_LARGE = {"paynt/models/pomdp/large/rocks-4-20/sketch.templ"}
+# Parsed only (none now: PAYNT's rocks-4-20, 215 041 states, took 110 s to build until
+# session 10's builder; it now builds in about 3 s and is checked like the others).
+TOO_LARGE: set[str] = set()
 N_MODELS = 56
 
 
@@ -60,7 +61,7 @@ def test_collected_all_models_and_golden_matches():
     assert sorted(GOLDEN) == MODELS, set(GOLDEN) ^ set(MODELS)
     assert set(REJECTED) | TOO_LARGE <= set(MODELS)
     built = [m for m in MODELS if m not in REJECTED and m not in TOO_LARGE]
-    assert (len(built), len(REJECTED), len(TOO_LARGE)) == (53, 2, 1)
+    assert (len(built), len(REJECTED), len(TOO_LARGE)) == (54, 2, 0)
 
 
 def storm_counts(rel: str) -> dict:
@@ -116,13 +117,6 @@ def test_external_model(rel):
     extra = {k for k in set(labels) - set(want["labels"]) if k in observable_names(EXTERNAL / rel)}
     assert {k: n for k, n in labels.items() if k not in extra} == want["labels"], (rel, labels, want)
     assert sorted(r.name or "" for r in m.rewards) == want["rewards"], rel
-
-
-@pytest.mark.parametrize("rel", sorted(TOO_LARGE))
-def test_too_large_model_parses(rel):
-    model = parse_model_file(EXTERNAL / rel)
-    assert model.kind == "pomdp" and model.of(ast.Observables)
-    assert GOLDEN[rel]["states"] == 215041, GOLDEN[rel]
 
 
 def test_named_reference_models():

@@ -10,7 +10,8 @@ values recorded in ``tests/golden/storm_winning.json`` by
 
 A case whose model surecost rejects (ModelError) is recorded as such and must keep being
 rejected; the test asserts how many cases it compared, so none is skipped silently.
-PAYNT's ``rocks-4-20`` (215k states, 73 s to build) is left to the benchmarks.
+PAYNT's ``rocks-4-20`` (215k states) is left to the benchmarks here (its build, about 3 s
+since session 10, is checked against Storm's counts in test_grammar_external.py).
 """
 
 from __future__ import annotations
