@@ -1627,7 +1627,12 @@ class _Search:
             # upper_work_share): trials along the controller's actions, and sweeps over the
             # upper beliefs with half of that time; all of it once upper_only
             du = 0.0
-            work = 2.0 if self.upper_only else self.UPPER_WORK * self.upper_work_share()
+            # while a bound from elsewhere (the product lattice) is above the sawtooth's at
+            # the roots, lower trials cannot move the reported bound: the time they would
+            # take goes to the upper side, as with upper_only (RockSample: every certified
+            # lower bound of session 10 was the lattice's, with 0 sawtooth points)
+            dom = self.lo_floor > sum(p * self.L(b) for p, b in self.roots)
+            work = 2.0 if self.upper_only or dom else self.UPPER_WORK * self.upper_work_share()
             while self.t_up < work * self.t_hsvi and time.monotonic() <= deadline:
                 c0 = time.process_time()
                 self.upper_trial(b, tgt * 0.5 * self.scale, self.explore)
@@ -1647,7 +1652,8 @@ class _Search:
             # four times the CPU time HSVI has had so far (this lifted the Hallway lower
             # bounds above Storm's at 50 s; a split by the two sides' recent gains gave the
             # noisy Hallway's lower bound about 3x, and 0.1 less at 50 s)
-            while not self.upper_only and self.t_low < self.LOWER_SHARE * self.t_hsvi \
+            while not self.upper_only and not dom \
+                    and self.t_low < self.LOWER_SHARE * self.t_hsvi \
                     and time.monotonic() <= deadline:
                 rb = self.sample_root()
                 l0 = self.bounds()[0]

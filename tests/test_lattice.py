@@ -389,3 +389,17 @@ def test_a_lattice_too_large_for_its_tables_is_not_built(monkeypatch):
     monkeypatch.setattr(LT, "MAX_CELL", 8)  # tiny_rocks: 5 levels, 2 variables = 25 a base
     lat, why = LT.lattice_bound(problem, win, corners)
     assert lat is None and "too large" in why
+
+
+def test_no_lower_trials_while_the_lattice_is_above_the_sawtooth(monkeypatch):
+    """RockSample[4,4] with ε small enough to search: the lattice's 14.99999998 at the root
+    is above anything the sawtooth reaches, so the search makes no lower trials (their
+    time goes to the upper side); without the lattice it does."""
+    problem, win, _ = _rs44()
+    res = B.bounds(problem, win, Fraction(1, 10**9), time_limit=8)
+    cpu = res.stats["search_cpu"]
+    assert res.stats["lattice"]["listed"] > 0 and cpu["trials"] > 0
+    assert cpu["lower_trials"] == 0 and cpu["lower"] == 0, cpu
+    monkeypatch.setattr(B, "LATTICE", False)
+    res = B.bounds(problem, win, Fraction(1, 10**9), time_limit=8)
+    assert res.stats["search_cpu"]["lower_trials"] > 0, res.stats["search_cpu"]
