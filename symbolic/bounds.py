@@ -2748,7 +2748,11 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         certify(time.monotonic() + 0.5 * left(), deadline, left() > 2.0)
     stats["t_first_trial"] = round(time.monotonic() - start, 3)
     pool = None
-    if jobs > 1 and (deadline is None or left() > 1.0):
+    if jobs > 1 and search.lo_floor > sum(p * search.L(b) for p, b in search.roots):
+        # the workers search lower points only, and the lattice's bound is above the
+        # sawtooth's: their points would not move the bound but cost lower checks
+        stats["workers"] = "not started: the lattice's lower bound is above the sawtooth's"
+    elif jobs > 1 and (deadline is None or left() > 1.0):
         from .parallel import Pool
 
         try:

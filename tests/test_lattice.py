@@ -400,6 +400,10 @@ def test_no_lower_trials_while_the_lattice_is_above_the_sawtooth(monkeypatch):
     cpu = res.stats["search_cpu"]
     assert res.stats["lattice"]["listed"] > 0 and cpu["trials"] > 0
     assert cpu["lower_trials"] == 0 and cpu["lower"] == 0, cpu
+    # nor lower-point workers with --jobs 2
+    res = B.bounds(problem, win, Fraction(1, 10**9), time_limit=5, jobs=2)
+    assert res.stats["workers"].startswith("not started: the lattice"), res.stats["workers"]
+    assert res.lower >= Fraction(14999, 1000)
     monkeypatch.setattr(B, "LATTICE", False)
     res = B.bounds(problem, win, Fraction(1, 10**9), time_limit=8)
     assert res.stats["search_cpu"]["lower_trials"] > 0, res.stats["search_cpu"]
