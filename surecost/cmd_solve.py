@@ -73,6 +73,10 @@ def _props(args) -> list:
         from surecost.grammar.properties import parse_properties_file
 
         return parse_properties_file(args.props)
+    if args.prop is not None:  # its syntax now, not after a model build of minutes
+        from surecost.grammar.properties import parse_property
+
+        parse_property(args.prop)
     return [args.prop]
 
 

@@ -179,3 +179,16 @@ def test_check_cert_is_an_input_not_an_output(capsys, tmp_path):
     assert "cannot write" not in captured.err
     out = json.loads(captured.out)
     assert out["verdict"] == "UNKNOWN" and "cannot read certificate" in out["error"]
+
+
+def test_a_property_syntax_error_comes_before_the_model_is_built(capsys, monkeypatch):
+    """`--prop` is parsed first: a typo costs no model build (rocks-4-20: 5 s)."""
+    import surecost.progress as prog
+
+    def no_build(*a, **k):
+        raise AssertionError("the model was built before the property was parsed")
+
+    monkeypatch.setattr(prog, "load_shown", no_build)
+    code = main(["solve", FIG3, "--prop", "Rmin=? [F x = ]"])
+    err = capsys.readouterr().err
+    assert code == 2 and "--prop:1:15" in err and "Traceback" not in err, err
