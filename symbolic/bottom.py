@@ -420,9 +420,72 @@ class _Chain:
         import scipy.sparse.linalg as spl
 
         n = self.npair
+        if n > SCC_SOLVE:
+            return scc_solve(sp.csr_matrix((self.pr, (self.src, self.dst)), shape=(n, n)),
+                             self.c)
         mat = sp.csc_matrix((self.pr, (self.src, self.dst)), shape=(n, n))
         a = sp.identity(n, format="csc") - mat
         return np.atleast_1d(spl.spsolve(a, self.c) if n > 1 else self.c / a.toarray()[0, 0])
+
+
+# Chains with more pairs than this are solved block by block (:func:`scc_solve`). PAYNT's
+# rocks-4-20 (215 041 states): its class controller's chain has 459 521 pairs in 154 129
+# strongly connected components, 16 of them with 19 088 pairs each; one spsolve took 82 s
+# on a loaded machine, the blocks 37 s (the same values up to 1e-10; one LU of the whole
+# chain with the MMD ordering: 156 s). Smaller chains keep the single spsolve.
+SCC_SOLVE = 100_000
+
+
+def scc_solve(P, c: np.ndarray) -> np.ndarray:
+    """x = c + P·x for a chain whose every pair reaches an exit (I − P nonsingular), one
+    strongly connected component at a time: components by depth in the condensation
+    (depth 0: no successor outside; an edge between components goes to a smaller depth),
+    so each depth's components see only solved values; singletons by division, larger
+    components by a sparse LU each (minimum-degree ordering on AᵀA + A: a third less time
+    than the default on rocks-4-20's components)."""
+    import scipy.sparse as sp
+    import scipy.sparse.linalg as spl
+    from scipy.sparse.csgraph import connected_components
+
+    n = P.shape[0]
+    k, lab = connected_components(P, directed=True, connection="strong")
+    coo = P.tocoo()
+    a, b = lab[coo.row], lab[coo.col]
+    cross = a != b
+    e = np.unique(a[cross].astype(np.int64) * k + b[cross])
+    ea, eb = e // k, e % k  # condensation edges ea -> eb
+    rem = np.bincount(ea, minlength=k)  # successors not yet given a depth
+    order = np.argsort(eb, kind="stable")
+    pa = ea[order]
+    start = np.searchsorted(eb[order], np.arange(k + 1))
+    depth = np.zeros(k, dtype=np.int64)
+    front, d = np.flatnonzero(rem == 0), 0
+    while len(front):
+        depth[front] = d
+        preds = pa[np.concatenate([np.arange(start[f], start[f + 1]) for f in front.tolist()])]
+        np.subtract.at(rem, preds, 1)
+        u = np.unique(preds)
+        front, d = u[rem[u] == 0], d + 1
+    sizes = np.bincount(lab, minlength=k)
+    lev = depth[lab]
+    by = np.argsort(lev, kind="stable")
+    cut = np.searchsorted(lev[by], np.arange(d + 1))
+    x = np.zeros(n)
+    for i in range(d):
+        idx = by[cut[i]:cut[i + 1]]
+        R = P[idx]
+        rhs = c[idx] + R @ x  # x is 0 on this depth: only solved successors count
+        B = R[:, idx]
+        li = lab[idx]
+        one = sizes[li] == 1
+        if one.any():
+            j = np.flatnonzero(one)
+            x[idx[j]] = rhs[j] / (1.0 - B.diagonal()[j])
+        for comp in np.unique(li[~one]).tolist():
+            j = np.flatnonzero(li == comp)
+            A = (sp.identity(len(j), format="csc") - B[j][:, j]).tocsc()
+            x[idx[j]] = spl.splu(A, permc_spec="MMD_AT_PLUS_A").solve(rhs[j])
+    return x
 
 
 def _q_all(S: _Supports, kit: Kit, ch: _Chain, x: np.ndarray, acts: dict) -> dict:
