@@ -682,40 +682,239 @@ class BoundsMixin:
         and 0 on target beliefs (no listed lattice belief meets T, corners are 0 there), so
         L ≤ optCost (DESIGN §6), exactly as for a sawtooth point.
 
-        Each point is first tried with max(Lc, L_lat) ≤ L at the successors (``_lat_or_lc``:
-        no sawtooth search, a successor that is itself a lattice belief is one lookup);
-        passing that implies the check. Only where it fails is the full L evaluated.
-        Speed (session 10, levels {0, 1/2, 1}, values from a float lattice iteration):
-        RockSample[4,4] 2 592 points 0.9 s CPU, [5,5] 12 150 points 4.2 s, [5,7] 109 350
-        points 77 s (under a profiler: 45 % belief updates ``_update``/``_bplan``, 30 %
-        ``_lat_hat`` at 356 000 distinct successors). A zip/math.prod product check did
-        not measurably help (5.3 s against 5.3 s, noisy).
+        Each point is first tried with max(Lc, L_lat) ≤ L at the successors (no sawtooth
+        search); passing that implies the check. Only where it fails is the full L
+        evaluated (``_backup``). The first try runs batched, one base β at a time
+        (``_lat_batch``: every point of β and action a at once, exactly, in integers);
+        where the batch does not apply (a base whose valuations of V are not all states,
+        an action whose transitions from β do not factorise over V, too many level
+        vectors) the point is tried alone (``_lat_point``: ``_passes_lat``, whose
+        successors are looked up one by one in ``_lat_or_lc``). Both tries compute the
+        same sums (tests/test_cert_lattice.py compares them point by point).
+
+        Speed (session 10, per point only; levels {0, 1/2, 1}, values from a float
+        lattice iteration): RockSample[4,4] 2 592 points 0.9 s CPU, [5,5] 12 150 points
+        4.2 s, [5,7] 109 350 points 77 s (under a profiler: 45 % belief updates
+        ``_update``/``_bplan``, 30 % ``_lat_hat`` at 356 000 distinct successors). A
+        zip/math.prod product check did not measurably help (5.3 s against 5.3 s, noisy).
+        Session 11, batched: see ``_lat_batch``.
         """
         lat = self.lat
-        obs, index, D = self.problem.obs, self.index, self.D
+        obs, index = self.problem.obs, self.index
         pts = lat.block["points"]
         self.latc: dict[tuple, Fraction] = {}
-        # by ℓ, then base: points whose successors meet come together (``_lat_or_lc``)
-        for i in sorted(range(len(pts)), key=lambda i: (pts[i][1], pts[i][0])):
-            name, ell, text = pts[i]
-            if len(self.latc) > 200_000:  # memory: keep the cache local
-                self.latc.clear()
-            w = self._lat_belief(i, name, (lat.nvid[index[name]], tuple(ell)))
-            what = f"lattice point #{i} ({name}, {ell})"
-            if any(s in self.target for s in w):
-                raise Failed(f"{what}: its belief's support meets the target")
-            if len({obs[s] for s in w}) != 1:
-                raise Failed(f"{what}: its belief's support mixes observations")
+        by_base: dict[int, list[int]] = {}
+        for i, (name, _, _) in enumerate(pts):
+            by_base.setdefault(lat.nvid[index[name]], []).append(i)
+        # how the points went: passed batched, batched then the full L, tried alone
+        self.lat_stats = stats = {"batch": 0, "full": 0, "alone": 0}
+        for nid in sorted(by_base):
+            members = by_base[nid]
+            ws, acts = [], []
+            for i in members:
+                name, ell, _ = pts[i]
+                w = self._lat_belief(i, name, (nid, tuple(ell)))
+                what = f"lattice point #{i} ({name}, {ell})"
+                if any(s in self.target for s in w):
+                    raise Failed(f"{what}: its belief's support meets the target")
+                if len({obs[s] for s in w}) != 1:
+                    raise Failed(f"{what}: its belief's support mixes observations")
+                ws.append(w)
+                acts.append(self._lat_acts(w))
+            verdict = self._lat_batch(nid, members, acts)
+            for i, w, ok in zip(members, ws, verdict):
+                stats["batch" if ok else "alone" if ok is None else "full"] += 1
+                if ok is not True:  # None: not batched, tried alone; False: the full L
+                    self._lat_point(i, w, tried=ok is False)
+
+    def _lat_acts(self, w: dict[int, int]) -> tuple[int, ...]:
+        """A(supp b) of a lattice belief: ``_acts``, except on a state-level Win for a
+        support that is not listed, where sw_allow(V) = {a enabled in V | post(V, a) ⊆ W}
+        (V ⊆ W, else ∅) is the intersection over s ∈ V of sw_allow({s}) (both conditions
+        are per state), computed from cached singletons."""
+        sup = frozenset(w)
+        if "state_win" not in self.cert or sup in self.sid:
             key = tuple(w.items())
-            self.updates.clear()  # one point's updates and plans serve only its own check
-            self.bplans.clear()  # (each ℓ has its own support)
-            v = _rat(text)
-            if self._passes_lat(key, w, v):
+            self.updates.clear()  # a point's updates serve only its own check
+            return self._acts(key, w)
+        one = self.__dict__.setdefault("lat_one", {})
+        got = None
+        for s in sup:
+            a = one.get(s)
+            if a is None:
+                a = one[s] = frozenset(self.sw_allow(frozenset((s,))))
+            got = a if got is None else got & a
+            if not got:
+                break
+        return tuple(sorted(got))
+
+    def _lat_point(self, i: int, w: dict[int, int], tried: bool = False) -> None:
+        """Check lattice point #i (belief w) alone: ``_passes_lat`` (skipped when the batch
+        already found it fails), then the full backup with ``_lhat``."""
+        name, ell, text = self.lat.block["points"][i]
+        if len(self.latc) > 200_000:  # memory: keep the cache local
+            self.latc.clear()
+        key = tuple(w.items())
+        self.updates.clear()  # one point's updates and plans serve only its own check
+        self.bplans.clear()  # (each ℓ has its own support)
+        v = _rat(text)
+        if not tried and self._passes_lat(key, w, v):
+            return
+        tot = sum(w.values())
+        lhs, rhs = self.D * tot * v, self._backup(key, w)
+        if rhs is not None and lhs > rhs:
+            raise Failed(f"lattice point #{i} ({name}, {ell}): value {text} is above its "
+                         f"backup {rhs / (self.D * tot)}")
+
+    # -- the batched first try ------------------------------------------------------------
+    def _lat_batch(self, nid: int, members: list[int], acts: list[tuple]) -> list:
+        """The first try of ``ob_subsolution_lattice`` for the points ``members`` of base
+        nid (A(supp b) of each in ``acts``), all level vectors ℓ at once. Returns per point
+        True (passes: D·Σw·v ≤ D·C(w,a)/L + Σ_z L̂(u_z) with L̂ = max(Lc, L_lat) for every
+        a ∈ A), False (fails that for some a: the full L decides) or None (not batched).
+
+        Exactness. Write G = {0,1}^V for the valuations of V (all states of β, else None
+        for every point), f_i(1) = a_i, f_i(0) = M − a_i for level l_i = a_i/M, so the
+        unnormalised lattice belief is w_ℓ(x) = Π_r f_{ℓ_r}(x_r) on G (0 off S(β, ℓ); the
+        check is homogeneous of degree 1 in w, so w_ℓ need not be canonical), Σw_ℓ = M^k.
+        For an action a and observation z let A(x, y) = P(β x, a, β' y) (integers over D)
+        over the successors in z, all of one non-V part β' (else None for a). If A is a
+        product, A(x, y) = c·Π_r K_r(x_r, y_r), then the successor u_z of w_ℓ is
+        u_z(y) = c·Π_r g_r(ℓ_r, y_r), g_r(i, y) = Σ_x f_i(x)·K_r(x, y): a product of its
+        marginals μ_r = g_r(ℓ_r, 1)/T_r(ℓ_r), T_r = g_r(·, 0) + g_r(·, 1), so L_lat
+        applies to it (zero when some T_r(ℓ_r) = 0: z does not follow b under a) and, as
+        in ``_lat_hat``, Σu_z·(L_lat − Lc)(u_z) = c·Σ_ℓ' Π_r E_r(ℓ_r, ℓ'_r)·δ(β', ℓ')/Λ^k
+        with E_r(i, j) = Λ·T_r(i)·weight_j(μ) (Λ = lcm of the level gaps, so E_r is an
+        integer matrix with at most two entries per row): one mode product per variable
+        on the dense table of δ·Q (Q: a common denominator, 0 where unlisted). The linear
+        part D·C(w_ℓ, a)/L + Lc(u) = Σ_x w_ℓ(x)·q(x)/(L·cm) is the same mode products
+        with the matrix f on q(x) = D·cm·C(βx, a) + L·Σ_t P(βx, a, t)·corner(t).
+        Everything is then Python integers (numpy object arrays), compared exactly.
+
+        A is a product iff each unfolding along one pair (x_r, y_r) has rank ≤ 1: with A0
+        = A(p0) > 0 the largest entry, A(p)·A0 = A(p with r at p0)·A(p0 with r at p) for
+        all p and r gives, applied mode by mode, A(p)·A0^(k−1) = Π_r K_r(p_r) where K_r is
+        the fibre through p0 (int64: entries ≤ A0 and A0² < 2^62, else None).
+
+        Speed (session 11, levels {0, 1/2, 1}): RockSample[5,7] 109 350 points, see
+        the report in benchmarks/RESULTS.md and the commit message.
+        """
+        lat = self.lat
+        k, m1 = lat.k, len(lat.lv)
+        none = [None] * len(members)
+        if k == 0 or k > 10 or m1 ** k > 1 << 20:
+            return none
+        grid = self._lat_grid(nid)
+        if grid is None:
+            return none
+        pts, M, D, L, cm = lat.block["points"], lat.M, self.D, self.L, self.cm
+        pos = [np.ravel_multi_index(tuple(pts[i][1]), (m1,) * k) for i in members]
+        vs = [_rat(pts[i][2]) for i in members]
+        vn = np.array([v.numerator for v in vs], dtype=object)
+        vd = np.array([v.denominator for v in vs], dtype=object)
+        lam, q = self._lat_consts()
+        lamk = lam ** k
+        fmat = [[M - a, a] for a in lat.lv]  # f_i(0), f_i(1)
+        ok: dict[int, np.ndarray | None] = {}
+        for a in sorted(set().union(*acts)):
+            ok[a] = self._lat_action(grid, a, fmat, lam, q)
+            if ok[a] is None:
                 continue
-            tot = sum(w.values())
-            lhs, rhs = D * tot * v, self._backup(key, w)
-            if lhs > rhs:
-                raise Failed(f"{what}: value {text} is above its backup {rhs / (D * tot)}")
+            lin, kids, cd = ok[a]
+            lin, kids = lin.flat[pos], kids.flat[pos]
+            # D·M^k·v ≤ lin/(L·cm) + kids/(cd·Λ^k·Q), times L·cm·cd·Λ^k·Q·vd
+            lhs = (D * M ** k * L * cm * cd * lamk * q) * vn
+            rhs = vd * (lin * (cd * lamk * q) + kids * (L * cm))
+            ok[a] = lhs <= rhs
+        out = []
+        for j, need in enumerate(acts):
+            if any(ok[a] is None for a in need):
+                out.append(None)
+            else:
+                out.append(all(ok[a][j] for a in need))
+        return out
+
+    def _lat_grid(self, nid: int) -> list[int] | None:
+        """The states of base nid by valuation of V (index Σ_r x_r·2^(k−1−r)), None when
+        some valuation is not a state."""
+        lat = self.lat
+        out = []
+        for b in product((0, 1), repeat=lat.k):
+            s = lat.where.get((nid, b))
+            if s is None:
+                return None
+            out.append(s)
+        return out
+
+    def _lat_consts(self) -> tuple[int, int]:
+        """(Λ, Q): Λ the lcm of the level gaps (over M), Q the lcm of the δ denominators;
+        on first use also ``lat_delta``: per base the dense table δ(β, ℓ)·Q over all ℓ
+        (0 where unlisted; no entry for a base without listed points)."""
+        got = getattr(self, "lat_consts", None)
+        if got is None:
+            lat = self.lat
+            k, m1 = lat.k, len(lat.lv)
+            lam = lcm(*(b - a for a, b in zip(lat.lv, lat.lv[1:])))
+            q = lcm(1, *(d.denominator for d in lat.points.values()))
+            got = self.lat_consts = (lam, q)
+            self.lat_delta: dict[int, np.ndarray] = {}
+            for (b, ell), d in lat.points.items():
+                tab = self.lat_delta.get(b)
+                if tab is None:
+                    tab = self.lat_delta[b] = np.zeros((m1,) * k, dtype=object)
+                tab[ell] = d.numerator * (q // d.denominator)
+        return got
+
+    def _lat_action(self, grid: list[int], a: int, fmat: list, lam: int, q: int):
+        """For action a from the base with states ``grid``: (lin, kids, cd) as dense tables
+        over ℓ (``_lat_batch``: lin over L·cm, kids = cd·Σ_z c_z·max(0, X_z) over
+        cd·Λ^k·Q), or None when the batch does not apply."""
+        lat = self.lat
+        k, nvid, bits = lat.k, lat.nvid, lat.bits
+        obs, ci, D, L, cm = self.problem.obs, self.cint_c, self.D, self.L, self.cm
+        n = len(grid)
+        qv = np.zeros(n, dtype=object)
+        by_z: dict[int, tuple[int, np.ndarray]] = {}
+        for x, s in enumerate(grid):
+            row = self.pint[s].get(a)
+            if row is None:
+                continue  # a is not enabled at s: not in A of any support holding s
+            qv[x] = D * cm * self.cint[s][a] + L * sum(pr * ci.get(t, 0) for t, pr in row)
+            for t, pr in row:
+                z = obs[t]
+                got = by_z.get(z)
+                if got is None:
+                    got = by_z[z] = (nvid[t], np.zeros((n, n), dtype=np.int64))
+                elif got[0] != nvid[t]:
+                    return None  # two non-V parts in one observation
+                y = 0
+                for bit in bits[t]:
+                    y = 2 * y + (1 if bit else 0)
+                if pr >= 1 << 31:
+                    return None
+                got[1][x, y] += pr
+        lin = qv.reshape((2,) * k)
+        for r in range(k):
+            lin = _mode(lin, fmat, r)
+        kids, cd, terms = 0, 1, []
+        for z, (nz, amat) in by_z.items():
+            fac = _factor(amat, k)
+            if fac is None:
+                return None
+            c, ks = fac
+            delta = self.lat_delta.get(nz)
+            if delta is None:
+                continue  # no listed point on β': L_lat = Lc there
+            x = delta
+            for r, kr in enumerate(ks):
+                x = _mode(x, _emat(kr, fmat, lat.lv, lam), r)
+            terms.append((c, np.where(x > 0, x, 0)))
+            cd = lcm(cd, c.denominator)
+        for c, x in terms:
+            kids = kids + x * (c.numerator * (cd // c.denominator))
+        if isinstance(kids, int):
+            kids = np.zeros(lin.shape, dtype=object)
+        return lin, kids, cd
 
     def ob_subsolution_points(self):
         """Every point (b, v) has a support inside one observation avoiding T, and
@@ -929,3 +1128,72 @@ class BoundsMixin:
             raise Failed(f"claimed upper {hi} is below the FSC's value {self.fsc_upper}"
                          + (f" and the upper_dag's {self.upper}" if best != self.fsc_upper
                             else ""))
+
+
+def _mode(t: np.ndarray, e: list, r: int) -> np.ndarray:
+    """Return the mode-r product t ×_r e: out[.., i, ..] = Σ_j e[i][j]·t[.., j, ..]
+    (object arrays of Python integers; zero entries of e skipped)."""
+    tm = np.moveaxis(t, r, 0)
+    out = np.empty((len(e),) + tm.shape[1:], dtype=object)
+    for i, row in enumerate(e):
+        acc = None
+        for j, x in enumerate(row):
+            if x:
+                acc = tm[j] * x if acc is None else acc + tm[j] * x
+        out[i] = 0 if acc is None else acc
+    return np.moveaxis(out, 0, r)
+
+
+def _factor(amat: np.ndarray, k: int) -> tuple[Fraction, list] | None:
+    """Return (c, [K_r]) with amat[x, y] = c·Π_r K_r[x_r][y_r] exactly (x, y bit vectors
+    of length k, bit r the r-th from the top; K_r 2×2 integer matrices with gcd 1), or
+    None when amat (non-negative int64, not all 0) is no such product
+    (``BoundsMixin._lat_batch``: the rank-1 test of each unfolding)."""
+    t = amat.reshape((2,) * (2 * k))
+    t = t.transpose([ax for r in range(k) for ax in (r, k + r)]).reshape((4,) * k)
+    flat = int(np.argmax(t))
+    a0 = int(t.flat[flat])
+    if a0 <= 0 or a0 >= 1 << 31:  # A0² < 2^62: the products below fit in int64
+        return None
+    ref = np.unravel_index(flat, t.shape)
+    c_num, ks = 1, []
+    for r in range(k):
+        tm = np.moveaxis(t, r, 0).reshape(4, -1)
+        rest = tuple(int(ref[j]) for j in range(k) if j != r)
+        col = int(np.ravel_multi_index(rest, (4,) * (k - 1))) if rest else 0
+        fib, row = tm[:, col], tm[int(ref[r])]
+        if not np.array_equal(tm * a0, np.multiply.outer(fib, row)):
+            return None
+        h = gcd(*(int(x) for x in fib))
+        c_num *= h
+        ks.append([[int(fib[0]) // h, int(fib[1]) // h], [int(fib[2]) // h, int(fib[3]) // h]])
+    return Fraction(c_num, a0 ** (k - 1)), ks
+
+
+def _emat(kr: list, fmat: list, lv: list[int], lam: int) -> list:
+    """E_r of ``BoundsMixin._lat_batch``: row i = Λ·T·(weights of the levels around
+    μ = g(i, 1)/T), g(i, y) = Σ_x f_i(x)·K_r[x][y], T = g(i, 0) + g(i, 1); a zero row
+    where T = 0. The levels are located as in ``_lat_hat``."""
+    big_m = lv[-1]
+    out = []
+    for f0, f1 in fmat:
+        g0 = f0 * kr[0][0] + f1 * kr[1][0]
+        g1 = f0 * kr[0][1] + f1 * kr[1][1]
+        tot = g0 + g1
+        row = [0] * len(lv)
+        out.append(row)
+        if tot == 0:
+            continue
+        x = g1 * big_m
+        i = 0
+        while i + 1 < len(lv) - 1 and lv[i + 1] * tot <= x:
+            i += 1
+        if lv[i] * tot == x:
+            row[i] = lam * tot
+        elif lv[i + 1] * tot == x:
+            row[i + 1] = lam * tot
+        else:
+            u = lam // (lv[i + 1] - lv[i])
+            row[i] = u * (lv[i + 1] * tot - x)
+            row[i + 1] = u * (x - lv[i] * tot)
+    return out
