@@ -18,6 +18,8 @@ from math import floor, prod
 from pathlib import Path
 
 import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 from surecost import api
 from surecost.checker.check import NOT_VERIFIED, UNKNOWN, VERIFIED, check
@@ -140,7 +142,13 @@ rewards "cost"
   [check0] !done : 1;
 endrewards
 """
-MODELS = {"rocks2": ROCKS2, "rock1": ROCK1, "hidden_int": HIDDEN_INT}
+# ROCKS2 with a [swap] at x=1 that exchanges the rocks: its transitions do not factorise
+# over V (the batched first try of the checker does not apply; the per-point one does).
+ROCKS2_SWAP = ROCKS2.replace(
+    "  [east] done -> true;\n",
+    "  [swap] live & x=1 -> (r0'=r1)&(r1'=r0)&(o'=0);\n  [east] done -> true;\n").replace(
+    "  [check1] live : 1;\n", "  [check1] live : 1;\n  [swap] live : 1;\n")
+MODELS = {"rocks2": ROCKS2, "rock1": ROCK1, "hidden_int": HIDDEN_INT, "rocks2_swap": ROCKS2_SWAP}
 LEVELS = (Fraction(0), Fraction(1, 2), Fraction(1))
 
 
@@ -658,3 +666,117 @@ def test_sawtooth_point_may_lean_on_the_lattice():
     assert rep.verdict == VERIFIED, rep.lines()
     del cert["subsolution"]["lattice"]
     assert failed(recheck("rocks2", cert)) == "subsolution-points"
+
+
+# -- the batched first try (checker/bounds.py ``_lat_batch``) against the per-point one ----
+@lru_cache(maxsize=None)
+def _lattice_text(name: str, n: int, names=("r0", "r1")) -> str:
+    cert, _, _ = _with_lattice(name, n, names)
+    return json.dumps(cert)
+
+
+def _tries(name: str, cert: dict) -> tuple[dict, int, int, int]:
+    """Return ({point index: batched verdict}, agreements, points not batched, points
+    failing) where the batched verdict of each point (True/False/None) is compared with
+    ``_passes_lat`` on the same point."""
+    ck = _checker(name, cert)
+    ck.latc = {}
+    lat, pts = ck.lat, cert["subsolution"]["lattice"]["points"]
+    by: dict[int, list[int]] = {}
+    for i, (base, _, _) in enumerate(pts):
+        by.setdefault(lat.nvid[ck.index[base]], []).append(i)
+    got, agree, alone, fails = {}, 0, 0, 0
+    for nid, members in by.items():
+        ws = [ck._lat_belief(i, pts[i][0], (nid, tuple(pts[i][1]))) for i in members]
+        verdict = ck._lat_batch(nid, members, [ck._lat_acts(w) for w in ws])
+        for i, w, ok in zip(members, ws, verdict):
+            ck.updates.clear()
+            ck.bplans.clear()
+            old = ck._passes_lat(tuple(w.items()), w, Fraction(pts[i][2]))
+            got[i] = ok
+            fails += not old
+            if ok is None:
+                alone += 1
+            else:
+                assert ok == old, (name, i, pts[i], ok, old)
+                agree += 1
+    return got, agree, alone, fails
+
+
+_NUDGE = st.sampled_from([Fraction(1, 10**9), Fraction(1, 1000), Fraction(1, 10), 1,
+                          -Fraction(1, 1000), -1])
+
+
+@settings(max_examples=20, deadline=None, suppress_health_check=list(HealthCheck))
+@given(name=st.sampled_from(["rocks2", "rocks2_swap", "rock1", "hidden_int"]),
+       n=st.sampled_from([2, 4, 10]), seed=st.integers(0, 2**32 - 1),
+       nudges=st.lists(st.tuples(st.floats(0, 1), _NUDGE), max_size=12),
+       drop=st.lists(st.floats(0, 1), max_size=6))
+def test_batched_first_try_agrees_with_the_per_point_one(name, n, seed, nudges, drop):
+    """Point by point, the batched verdict equals ``_passes_lat``'s, with values raised and
+    lowered (some points then fail) and points left out (valued by their corner bound)."""
+    names = ("r0",) if name in ("rock1", "hidden_int") else ("r0", "r1")
+    cert = json.loads(_lattice_text(name, n, names))
+    pts = cert["subsolution"]["lattice"]["points"]
+    for u, d in nudges:
+        p = pts[min(int(u * len(pts)), len(pts) - 1)]
+        p[2] = q(Fraction(p[2]) + d)
+    for u in drop:
+        if len(pts) > 1:
+            pts.pop(min(int(u * len(pts)), len(pts) - 1))
+    got, agree, alone, _ = _tries(name, cert)
+    assert agree + alone == len(pts)
+    if name == "rocks2_swap":  # [swap] at x=1: those points are tried alone, the rest not
+        assert alone and agree
+    else:
+        assert not alone
+
+
+def test_batched_first_try_covers_the_rocksample_like_models():
+    """On the unchanged certificates every point passes the batched first try, except on
+    rocks2_swap at x=1, whose [swap] does not factorise (tried alone there); the obligation
+    holds."""
+    for name, names in (("rocks2", ("r0", "r1")), ("rock1", ("r0",)),
+                        ("hidden_int", ("r0",)), ("rocks2_swap", ("r0", "r1"))):
+        cert = json.loads(_lattice_text(name, 10, names))
+        got, _, alone, fails = _tries(name, cert)
+        assert fails == 0 and all(ok is not False for ok in got.values())
+        pts = cert["subsolution"]["lattice"]["points"]
+        swap = {i for i, p in enumerate(pts) if p[0].startswith("x=1,")}
+        assert {i for i, ok in got.items() if ok is None} == (swap if name == "rocks2_swap"
+                                                              else set())
+        rep = recheck(name, cert)  # (the claim may now be below the evidence: "bounds")
+        assert ("subsolution-lattice", "ok", "") in rep.obligations, rep.lines()
+
+
+def lattice_backup(name: str, cert: dict, i: int) -> Fraction:
+    """The exact backup of lattice point #i (min over A of c + Σ_z P(z)·L(b^{a,z}), the
+    full L) by the checker's per-point code."""
+    ck = _checker(name, cert)
+    ck.latc = {}
+    base, ell, _ = cert["subsolution"]["lattice"]["points"][i]
+    w = ck._lat_belief(i, base, (ck.lat.nvid[ck.index[base]], tuple(ell)))
+    return ck._backup(tuple(w.items()), w) / (ck.D * sum(w.values()))
+
+
+@pytest.mark.parametrize("ell", [[5, 4], [3, 7], [9, 1]])
+def test_point_in_the_middle_of_a_base_at_and_above_its_backup(ell):
+    """One point in the middle of base B0 (neither first nor last of its base) set to its
+    exact backup verifies; 10⁻⁹ above it fails, naming that point (the batch must not
+    lose a point's position in its base's table)."""
+    cert = json.loads(_good())
+    pts = cert["subsolution"]["lattice"]["points"]
+    p = _at(cert["subsolution"]["lattice"], B0, ell)
+    i = pts.index(p)
+    part = B0.split(",r0=")[0]
+    mine = [j for j, r in enumerate(pts) if r[0].split(",r0=")[0] == part]
+    assert mine[0] < i < mine[-1]
+    top = lattice_backup("rocks2", cert, i)
+    assert top > Fraction(p[2])
+    p[2] = q(top)
+    rep = recheck("rocks2", cert)
+    assert rep.verdict == VERIFIED, rep.lines()
+    p[2] = q(top + Fraction(1, 10**9))
+    rep = recheck("rocks2", cert)
+    assert rep.verdict == NOT_VERIFIED and failed(rep) == "subsolution-lattice", rep.lines()
+    assert _message(rep).startswith(f"lattice point #{i} "), _message(rep)

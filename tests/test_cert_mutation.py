@@ -577,10 +577,12 @@ def test_state_win_bounds_mutants_are_all_killed():
 # kills: a value far above any backup, a changed level index (a duplicate, or out of range),
 # a base moved to another listed non-lattice part (a duplicate), a lattice variable renamed
 # to another model variable or to none, two interior levels swapped, the claim above the
-# lattice's value, and a schema breach. (Lowering a value or nudging a level can give a
-# valid certificate, so those are not generated.)
+# lattice's value, a schema breach, and one point inside its base (neither first nor last)
+# set 10⁻⁹ above its exact backup (the checker's batched first try handles a base's points
+# at once: this is the point it must not lose). (Lowering a value or nudging a level can
+# give a valid certificate, so those are not generated.)
 LATTICE_OPS = ["lat_value_high", "lat_index", "lat_index_range", "lat_base", "lat_variable",
-               "lat_level_order", "lat_claim_high", "lat_schema"]
+               "lat_level_order", "lat_claim_high", "lat_schema", "lat_value_mid"]
 
 
 def mutate_lattice(c, rng: random.Random):
@@ -607,6 +609,15 @@ def mutate_lattice(c, rng: random.Random):
         blk["levels"][i], blk["levels"][i + 1] = blk["levels"][i + 1], blk["levels"][i]
     elif op == "lat_claim_high":
         c["claim"]["lower"] = _q(Fraction(c["claim"]["lower"]) + D)
+    elif op == "lat_value_mid":
+        from test_cert_lattice import lattice_backup
+
+        part = {}
+        for j, (name, _, _) in enumerate(pts):
+            part.setdefault(name.split(",r0=")[0], []).append(j)
+        js = rng.choice([js for js in part.values() if len(js) > 2])
+        i = rng.choice(js[1:-1])
+        pts[i][2] = _q(lattice_backup("rocks2", c, i) + Fraction(1, 10**9))
     else:
         rng.choice([lambda: p.pop(), lambda: p[1].append(-1), lambda: blk.pop("levels"),
                     lambda: blk.__setitem__("variables", ["r0", "r0"])])()
@@ -621,7 +632,7 @@ def test_lattice_mutants_are_all_killed():
     assert lat_recheck("rocks2", good).verdict == "VERIFIED"
     rng = random.Random(20261223)
     per_op = Counter()
-    for _ in range(32):
+    for _ in range(48):  # (32 until lat_value_mid: with it 32 drew no lat_base)
         op, mc = mutate_lattice(good, rng)
         _assert_rejected(lat_recheck("rocks2", mc), "rocks2", op)
         per_op[op] += 1
