@@ -710,22 +710,103 @@ class BoundsMixin:
         self.lat_stats = stats = {"batch": 0, "full": 0, "alone": 0}
         for nid in sorted(by_base):
             members = by_base[nid]
-            ws, acts = [], []
-            for i in members:
-                name, ell, _ = pts[i]
-                w = self._lat_belief(i, name, (nid, tuple(ell)))
-                what = f"lattice point #{i} ({name}, {ell})"
-                if any(s in self.target for s in w):
-                    raise Failed(f"{what}: its belief's support meets the target")
-                if len({obs[s] for s in w}) != 1:
-                    raise Failed(f"{what}: its belief's support mixes observations")
-                ws.append(w)
-                acts.append(self._lat_acts(w))
+            ws, acts = None, self._lat_pooled(nid, members)
+            if acts is None:  # per point: its belief, the checks on it, its A
+                ws, acts = [], []
+                for i in members:
+                    name, ell, _ = pts[i]
+                    w = self._lat_belief(i, name, (nid, tuple(ell)))
+                    what = f"lattice point #{i} ({name}, {ell})"
+                    if any(s in self.target for s in w):
+                        raise Failed(f"{what}: its belief's support meets the target")
+                    if len({obs[s] for s in w}) != 1:
+                        raise Failed(f"{what}: its belief's support mixes observations")
+                    ws.append(w)
+                    acts.append(self._lat_acts(w))
             verdict = self._lat_batch(nid, members, acts)
-            for i, w, ok in zip(members, ws, verdict):
+            for j, (i, ok) in enumerate(zip(members, verdict)):
                 stats["batch" if ok else "alone" if ok is None else "full"] += 1
                 if ok is not True:  # None: not batched, tried alone; False: the full L
+                    w = ws[j] if ws is not None else self._lat_belief(
+                        i, pts[i][0], (nid, tuple(pts[i][1])))
                     self._lat_point(i, w, tried=ok is False)
+
+    def _lat_pooled(self, nid: int, members: list[int]) -> list[tuple] | None:
+        """The per-point checks of ``ob_subsolution_lattice`` for the points of base nid
+        (support avoids T, lies in one observation) and their A(supp b), from per-state
+        tables pooled over the supports; None (per point then) unless Win is state-level
+        and every valuation of V is a state of nid.
+
+        S(β, ℓ) is the set of grid states x with x_r = 0 where l_{ℓ_r} = 0, x_r = 1 where
+        l_{ℓ_r} = 1 (free elsewhere), so pooling a table over x along each variable (take
+        x_r = 0, take x_r = 1, or combine both) gives its OR / min / max / AND over
+        S(β, ℓ) for every ℓ at once. A: a listed support keeps its verified Allow (as in
+        ``_acts``; a listed support is some S(β, ℓ) iff its states have one non-V part, its
+        values of V follow a pattern 0/1/both per variable and it has 2^#both states);
+        any other is sw_allow(V) = ∩_{s∈V} sw_allow({s}) (``_lat_acts``), an AND of
+        per-state action bitmasks.
+        """
+        lat = self.lat
+        k, m1, lv, big_m = lat.k, len(lat.lv), lat.lv, lat.M
+        n_act = len(self.problem.actions)
+        if "state_win" not in self.cert or not 0 < k <= 10 or m1 ** k > 1 << 20 or n_act > 62:
+            return None
+        grid = self._lat_grid(nid)
+        if grid is None:
+            return None
+        obs, shape = self.problem.obs, (2,) * k
+        one = self.__dict__.setdefault("lat_one", {})
+        masks = []
+        for s in grid:
+            a = one.get(s)
+            if a is None:
+                a = one[s] = frozenset(self.sw_allow(frozenset((s,))))
+            masks.append(sum(1 << x for x in a))
+        meets = _pool(np.array([s in self.target for s in grid]).reshape(shape), lv,
+                      np.logical_or)
+        ob = np.array([obs[s] for s in grid], dtype=np.int64).reshape(shape)
+        lo, hi = _pool(ob, lv, np.minimum), _pool(ob, lv, np.maximum)
+        allowed = _pool(np.array(masks, dtype=np.int64).reshape(shape), lv, np.bitwise_and)
+        listed = self._lat_listed()
+        pts, out, of_mask = self.lat.block["points"], [], {}
+        for i in members:
+            name, ell, _ = pts[i]
+            at = tuple(ell)
+            if meets[at] or lo[at] != hi[at]:
+                what = f"lattice point #{i} ({name}, {ell})"
+                raise Failed(f"{what}: its belief's support meets the target" if meets[at]
+                             else f"{what}: its belief's support mixes observations")
+            u = listed.get((nid, tuple(0 if lv[j] == 0 else 1 if lv[j] == big_m else 2
+                                       for j in at)))
+            if u is not None:
+                out.append(self.allow.get(u, ()))
+                continue
+            mask = int(allowed[at])
+            got = of_mask.get(mask)
+            if got is None:
+                got = of_mask[mask] = tuple(a for a in range(n_act) if mask >> a & 1)
+            out.append(got)
+        return out
+
+    def _lat_listed(self) -> dict[tuple, int]:
+        """{(non-V part, pattern): listed support u} for the listed supports that are some
+        S(β, ℓ): one non-V part, per variable the values {0} / {1} / {0, 1} (pattern 0 / 1
+        / 2), and 2^#{pattern 2} states (then V is the whole product set)."""
+        got = getattr(self, "lat_listed", None)
+        if got is None:
+            lat, got = self.lat, {}
+            for u, sts in enumerate(self.sup):
+                nids = {lat.nvid[s] for s in sts}
+                if len(nids) != 1:
+                    continue
+                pat = []
+                for r in range(lat.k):
+                    vals = {bool(lat.bits[s][r]) for s in sts}
+                    pat.append(2 if len(vals) == 2 else int(vals.pop()))
+                if len(sts) == 1 << pat.count(2):
+                    got[(nids.pop(), tuple(pat))] = u
+            self.lat_listed = got
+        return got
 
     def _lat_acts(self, w: dict[int, int]) -> tuple[int, ...]:
         """A(supp b) of a lattice belief: ``_acts``, except on a state-level Win for a
@@ -1197,3 +1278,14 @@ def _emat(kr: list, fmat: list, lv: list[int], lam: int) -> list:
             row[i] = u * (lv[i + 1] * tot - x)
             row[i + 1] = u * (x - lv[i] * tot)
     return out
+
+
+def _pool(t: np.ndarray, lv: list[int], op) -> np.ndarray:
+    """Pool the table t over {0,1}^k into one over the level vectors: along each axis r,
+    level a gives t at x_r = 0 (a = 0), at x_r = 1 (a = M) or op of both (between)."""
+    big = lv[-1]
+    for r in range(t.ndim):
+        t0, t1 = np.take(t, 0, axis=r), np.take(t, 1, axis=r)
+        both = op(t0, t1)
+        t = np.stack([t0 if a == 0 else t1 if a == big else both for a in lv], axis=r)
+    return t

@@ -780,3 +780,58 @@ def test_point_in_the_middle_of_a_base_at_and_above_its_backup(ell):
     rep = recheck("rocks2", cert)
     assert rep.verdict == NOT_VERIFIED and failed(rep) == "subsolution-lattice", rep.lines()
     assert _message(rep).startswith(f"lattice point #{i} "), _message(rep)
+
+
+@lru_cache(maxsize=1)
+def _rs44() -> tuple[str, object]:
+    """RockSample[4,4] (benchmarks/models): certificate text and problem; its Win is
+    state-level (``state_win``), where ``_lat_pooled`` applies."""
+    path = Path(__file__).resolve().parents[1] / "benchmarks" / "models" / "rocksample_4_4.prism"
+    res = api.solve(load_model(path), None, method="bounds", time_limit=60)
+    cert = build_certificate(res.problem, path, {}, res)
+    assert "state_win" in cert and "lattice" in cert["subsolution"]
+    return json.dumps(cert), res.problem
+
+
+def test_pooled_checks_agree_with_the_per_point_ones_on_a_state_level_win():
+    """RockSample[4,4] (20 000 points, levels 0, 1/20, 1/2, 19/20, 1): per base, the
+    pooled A(supp b) equals ``_lat_acts`` of each point's belief, the batched verdict
+    equals ``_passes_lat`` on a few bases (some values raised), and a point whose support
+    meets the target or mixes observations is refused by the pooled check too."""
+    from surecost.checker.bounds import Failed
+    from surecost.checker.check import _Checker
+
+    text, problem = _rs44()
+    cert = json.loads(text)
+    pts = cert["subsolution"]["lattice"]["points"]
+    for j in range(0, len(pts), 97):
+        pts[j][2] = q(Fraction(pts[j][2]) + Fraction(1, 10 ** (j % 4 + 1)))
+    ck = _Checker(cert, b"", lambda consts: problem, {})
+    for ob in ("model_build", "states", "initial", "state_win_losing", "state_win_mdp",
+               "state_win_strategy", "state_win_supports"):
+        getattr(ck, "ob_" + ob)()
+    ck._read_subsolution()
+    ck.latc = {}
+    lat = ck.lat
+    by: dict[int, list[int]] = {}
+    for i, (base, _, _) in enumerate(pts):
+        by.setdefault(lat.nvid[ck.index[base]], []).append(i)
+    fails = 0
+    for n, (nid, members) in enumerate(sorted(by.items())):
+        ws = [ck._lat_belief(i, pts[i][0], (nid, tuple(pts[i][1]))) for i in members]
+        pooled = ck._lat_pooled(nid, members)
+        assert pooled == [ck._lat_acts(w) for w in ws]
+        if n % 8:
+            continue
+        verdict = ck._lat_batch(nid, members, pooled)
+        for i, w, ok in zip(members, ws, verdict):
+            ck.updates.clear()
+            ck.bplans.clear()
+            assert ok is ck._passes_lat(tuple(w.items()), w, Fraction(pts[i][2])), i
+            fails += not ok
+    assert fails
+    # the pooled per-point checks refuse what the per-point ones refuse
+    ck.target = set(ck.target) | {min(ck._lat_belief(0, pts[0][0], (
+        lat.nvid[ck.index[pts[0][0]]], tuple(pts[0][1]))))}
+    with pytest.raises(Failed, match=r"lattice point #0 .*meets the target"):
+        ck._lat_pooled(lat.nvid[ck.index[pts[0][0]]], [0])
