@@ -218,6 +218,7 @@ class BoundsMixin:
             block=block, names=block["variables"], k=len(vs), M=big_m,
             lv=[int(x * big_m) for x in levels], nvid=nvid, bits=bits, where=where, points={})
         m = len(levels) - 1
+        by_base: dict[int, list] = {}
         for i, (name, ell, text) in enumerate(block["points"]):
             key = (nvid[self._state(name, f"lattice point #{i}")], tuple(ell))
             if len(ell) != lat.k or max(ell) > m:
@@ -226,8 +227,21 @@ class BoundsMixin:
             if key in lat.points:
                 raise Failed(f"lattice point #{i} ({name}, {ell}) is listed twice (the same "
                              f"valuation outside {', '.join(lat.names)} and levels)")
-            w = self._lat_belief(i, name, key)
-            lat.points[key] = _rat(text) - self._lc(w) / sum(w.values())
+            lat.points[key] = None
+            by_base.setdefault(key[0], []).append((i, name, key, text))
+        # δ = v − Lc(b_{β,ℓ}); on a base whose valuations of V are all states, Lc of every
+        # ℓ at once: Σ_x w_ℓ(x)·corner(βx) (w_ℓ unnormalised, Σw_ℓ = M^k; ``_lat_batch``)
+        # is the table of corners with one mode product per variable, and every S(β, ℓ)
+        # exists.
+        den = self.cm * big_m ** lat.k
+        for nid, items in by_base.items():
+            lcs = self._lat_lcs(nid)
+            for i, name, key, text in items:
+                if lcs is None:
+                    w = self._lat_belief(i, name, key)
+                    lat.points[key] = _rat(text) - self._lc(w) / sum(w.values())
+                else:
+                    lat.points[key] = _rat(text) - Fraction(lcs[key[1]], den)
 
     def _lat_belief(self, i: int, name: str, key: tuple) -> dict[int, int]:
         """Return the canonical weights (gcd 1, ascending states) of the lattice belief
@@ -250,6 +264,24 @@ class BoundsMixin:
             w[s] = x
         g = gcd(*w.values())
         return {s: x // g for s, x in sorted(w.items())}
+
+    def _lat_lcs(self, nid: int) -> np.ndarray | None:
+        """cm·Σ_x w_ℓ(x)·corner(βx) over all ℓ (w_ℓ unnormalised: f_{ℓ_r}(x_r) per variable,
+        ``_lat_batch``) for base nid, None when some valuation of V is not a state of nid
+        or the table would be large."""
+        lat = self.lat
+        k, m1 = lat.k, len(lat.lv)
+        if not 0 < k <= 10 or m1 ** k > 1 << 20:
+            return None
+        grid = self._lat_grid(nid)
+        if grid is None:
+            return None
+        ci = self.cint_c
+        t = np.array([ci.get(s, 0) for s in grid], dtype=object).reshape((2,) * k)
+        fmat = [[lat.M - a, a] for a in lat.lv]
+        for r in range(k):
+            t = _mode(t, fmat, r)
+        return t
 
     def _lat_hat(self, w: dict[int, int], lc: Fraction | None = None) -> Fraction | None:
         """Return Σw·L_lat(w/Σw) (homogeneous), None when the rule does not apply
