@@ -722,14 +722,19 @@ class BoundsMixin:
         an action whose transitions from β do not factorise over V, too many level
         vectors) the point is tried alone (``_lat_point``: ``_passes_lat``, whose
         successors are looked up one by one in ``_lat_or_lc``). Both tries compute the
-        same sums (tests/test_cert_lattice.py compares them point by point).
+        same sums (tests/test_cert_lattice.py compares them point by point). On a
+        state-level Win the per-point checks and A(supp b) of a full base are pooled
+        from per-state tables (``_lat_pooled``), and the reading computes the δ of a full
+        base at once (``_lat_lcs``); elsewhere each point's belief is built
+        (``_lat_belief``). The per-point path stays: the batch does not cover models whose
+        transitions correlate the variables (tests/test_cert_lattice.py, [swap]).
 
         Speed (session 10, per point only; levels {0, 1/2, 1}, values from a float
         lattice iteration): RockSample[4,4] 2 592 points 0.9 s CPU, [5,5] 12 150 points
         4.2 s, [5,7] 109 350 points 77 s (under a profiler: 45 % belief updates
         ``_update``/``_bplan``, 30 % ``_lat_hat`` at 356 000 distinct successors). A
         zip/math.prod product check did not measurably help (5.3 s against 5.3 s, noisy).
-        Session 11, batched: see ``_lat_batch``.
+        Session 11, batched: ``_lat_batch``.
         """
         lat = self.lat
         obs, index = self.problem.obs, self.index
@@ -909,8 +914,12 @@ class BoundsMixin:
         all p and r gives, applied mode by mode, A(p)·A0^(k−1) = Π_r K_r(p_r) where K_r is
         the fibre through p0 (int64: entries ≤ A0 and A0² < 2^62, else None).
 
-        Speed (session 11, levels {0, 1/2, 1}): RockSample[5,7] 109 350 points, see
-        the report in benchmarks/RESULTS.md and the commit message.
+        Speed (session 11; whole ``surecost check``, CPU s user+sys, A/B back to back on
+        a loaded 2-core machine): RockSample[5,7] (109 350 points, levels {0, 1/2, 1}, all
+        batched) 90.2 / 81.3 s per point against 10.6 / 11.4 s batched, max RSS 558 MB
+        against 261 MB; RockSample[7,8] (115 MB certificate) 51 s and 1.08 GB batched
+        (session 10 per point: 564 s, 2.0 GB). What is left is mostly the object-array
+        mode products (``_mode``) and Python set-up per (base, action).
         """
         lat = self.lat
         k, m1 = lat.k, len(lat.lv)
