@@ -917,9 +917,10 @@ class BoundsMixin:
         Speed (session 11; whole ``surecost check``, CPU s user+sys, A/B back to back on
         a loaded 2-core machine): RockSample[5,7] (109 350 points, levels {0, 1/2, 1}, all
         batched) 90.2 / 81.3 s per point against 10.6 / 11.4 s batched, max RSS 558 MB
-        against 261 MB; RockSample[7,8] (115 MB certificate) 51 s and 1.08 GB batched
-        (session 10 per point: 564 s, 2.0 GB). What is left is mostly the object-array
-        mode products (``_mode``) and Python set-up per (base, action).
+        against 261 MB; RockSample[5,5] (156 250 points, five levels) 125.5 s against
+        8.3 s; RockSample[7,8] (115 MB certificate, one run each) 694.7 s and 1.96 GB
+        per point against 51.0 s and 1.08 GB batched. What is left is mostly the
+        object-array mode products (``_mode``) and Python set-up per (base, action).
         """
         lat = self.lat
         k, m1 = lat.k, len(lat.lv)
