@@ -669,6 +669,37 @@ def support_bits(idx: np.ndarray, w: int) -> np.ndarray:
                     dtype=np.uint64)
 
 
+# Stronger lower bounds on noisy Hallway2 (session 11, measured with drivers outside the
+# solver, nothing built; float values). On the 2 679 points of a 240 s search (jobs 1,
+# loaded machine: 93 CPU s; float root 17.996), at the 12 000 successors of 150 sampled
+# points, against the single-point sawtooth (max'ed with FIB): a greedy second/third
+# point on the residual +0.047/+0.055 on average (18 % gain anything), the LP hull (max
+# Σλ_j·δ_j s.t. Σλ_j·b_j ≤ b, HiGHS, 2.7 ms) +0.108 (23 %): as on RockSample[5,7], little.
+# Two ideas that do pay:
+# (1) FIB on the residual: λ_j·v_j + min_a α_a·(b − λ_j·b_j) instead of Lc(b) + λ_j·δ_j
+#     (sound with the hull G of evidence.SubSolution: a convex combination of the point
+#     and the FIB generator (b − λ_j b_j)/(1 − λ_j); one min over actions per point):
+#     +0.215 on average at those successors (69 % gain), single point; +0.307 with the LP.
+#     Point backups on the fixed set, 4 sweeps: root 18.00 → 18.09, 18.13, 18.15, 18.15
+#     (plain sawtooth) against 18.68, 18.91, 18.98, 19.00 (FIB residual); the solve's own
+#     certified lower gains ~0.3 from 272 s to 759 s.
+# (2) The clean-observation relaxation. Hallway2's O(z | s', a) = C(z | y(s')) exactly:
+#     15 distinct rows, one per argmax, the same for every action, so the most-likely
+#     model (``observations=most-likely``) is the clean model and a noisy agent is a
+#     garbled clean one: optCost_noisy(b) ≥ Σ_y P(y | b)·optCost_clean(b_y) (the clean
+#     agent simulates the noise). A certified clean sub-solution (its concave hull G_c)
+#     gives the generator b ↦ Σ_y P(y|b)·G_c(b_y), itself ≤ B_noisy of itself (concavity
+#     of G_c; z is independent of s' given y), so it can join G like the FIB. The clean
+#     model's own solve (file start, ε 1/1000, 240 s) is certified [22.69, 25.90]
+#     (checker: VERIFIED; a 300 s solve: [22.73, 23.18]) against noisy [19.27, 29.22]
+#     at 1800 s. As the base of the noisy sawtooth (float lower-trial search, clean
+#     points of a 240 s clean search, float 22.706): root 22.706 → 22.742 in 41 CPU s,
+#     22.747 in 207 (plain base: 15.89 → 18.72 in 121 CPU s); one sweep on the noisy set
+#     above 22.12 → 22.17 (a 90 s clean set). Not built: it needs the clean model and a
+#     new witness kind in the certificate and the checker. The relaxation alone cannot
+#     pass optCost_clean ≤ 23.19 (the noisy points add ~0.04 above it), so ε = 10 % also
+#     needs an upper bound ≤ ~25.5 (the search's is 29.2; simulated lookahead policies
+#     27.5 ± 1.1).
 class _Lower:
     """Sawtooth lower bound: corners plus points per observation class (floats).
 
