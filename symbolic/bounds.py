@@ -674,8 +674,8 @@ def support_bits(idx: np.ndarray, w: int) -> np.ndarray:
 # loaded machine: 93 CPU s; float root 17.996), at the 12 000 successors of 150 sampled
 # points, against the single-point sawtooth (max'ed with FIB): a greedy second/third
 # point on the residual +0.047/+0.055 on average (18 % gain anything), the LP hull (max
-# Σλ_j·δ_j s.t. Σλ_j·b_j ≤ b, HiGHS, 2.7 ms) +0.108 (23 %): as on RockSample[5,7], little.
-# Two ideas that do pay:
+# Σλ_j·δ_j s.t. Σλ_j·b_j ≤ b, HiGHS, 2.7 ms) +0.108 (23 %): little at one successor.
+# (RockSample[5,7]'s LP sweep gained 0.016; Hallway2's gains more, below.) Our own ideas:
 # (1) FIB on the residual: λ_j·v_j + min_a α_a·(b − λ_j·b_j) instead of Lc(b) + λ_j·δ_j
 #     (sound with the hull G of evidence.SubSolution: a convex combination of the point
 #     and the FIB generator (b − λ_j b_j)/(1 − λ_j); one min over actions per point):
