@@ -682,8 +682,8 @@ def support_bits(idx: np.ndarray, w: int) -> np.ndarray:
 #     +0.215 on average at those successors (69 % gain), single point; +0.307 with the LP.
 #     Point backups on the fixed set, 4 sweeps: root 18.00 → 18.09, 18.13, 18.15, 18.15
 #     (plain sawtooth, 20 CPU s a sweep) against 18.68, 18.91, 18.98, 19.00 (FIB residual,
-#     28 s a sweep); the LP hull (corners only) 18.03 → 18.78 after one sweep, but 591 CPU
-#     s a sweep (linprog per successor). The solve's own certified lower gains ~0.3 from
+#     28 s a sweep); the LP hull (corners only) 18.03 → 18.78, 18.94 after two sweeps, but
+#     ~540 CPU s a sweep (one linprog per successor). The solve's own certified lower gains ~0.3 from
 #     272 s to 759 s. Compounded over backups these gains are larger than at one
 #     successor; per CPU second the FIB residual is the one worth building (it needs a
 #     witness kind "point j + FIB on the residual" in lowercert and the checker).
