@@ -144,7 +144,7 @@ NOTES = """Notes (2026-12-23; each row one run). Noisy Hallway was re-run in ses
 (cheaper anchor rounds, 120 000 anchor pairs from a 100 s hard share), noisy Hallway2 in
 session 10 at 7f5b497 (anchor rounds ~30 % cheaper, the same controller), each alone on the
 machine (load average 0.6–1.3 at their start), with `--jobs 2` (one worker process searching
-lower points, both cores busy); the RockSample rows in session 10 (below); the short rows at
+lower points, both cores busy); the RockSample rows in session 11 (below); the short rows at
 28d075e with jobs 1, except F(3) (session 8, 2ad4ecc).
 - Fig. 3, the cheese maze and F(3) have a finite reachable belief MDP: the paper's exact
   closure gives the values, which pass the sub-solution check, so lower = upper exactly
@@ -173,25 +173,37 @@ lower points, both cores busy); the RockSample rows in session 10 (below); the s
   the same controller), so the 120 000-pair stage (`ANCHOR_LONG` = 100 s of hard share) fits
   the time: 31.03 → 29.20 at 600 s. The upper check re-uses the chain rows of unchanged
   nodes (`bottom.PairCache`): ~1.7× faster, 13 s at 6 000 nodes.
-- RockSample (session 10, one row each at 2e9f826, load average 1.4–4.5 at their start:
-  the helpers' work was running): **all four meet 10 %**, each stopping at the criterion:
-  [4,4] [15.0, 15.0000016] in 18 s, [5,5] [18.443, 19.270] 4.48 % at 85 s, [5,7] [20.572,
-  21.988] 6.88 % at 186 s, [7,8] [28.713, 30.831] 7.38 % at 319 s (jobs 1). The lower bound is
+- RockSample (session 11, one row each at 426e34d, load average 0.4–2.9 at their start):
+  **all four meet 10 %**, each stopping at the criterion: [4,4] [15.0, 15.0000016] in 4.7 s,
+  [5,5] [18.443, 19.134] 3.74 % at 35 s, [5,7] [20.572, 21.538] 4.69 % at 32 s, [7,8]
+  [28.713, 30.574] 6.48 % at 147 s (jobs 1, max RSS 4.9 GB). Session 10 (2e9f826, loaded
+  machine): 18 s, 4.48 % at 85 s, 6.88 % at 186 s, 7.38 % at 319 s. Since session 11 the
+  search makes no lower trials, and `--jobs` starts no lower-point workers, while the
+  lattice's bound is above the sawtooth's at the roots: that time goes to the upper side
+  ([5,7], 150 s limit, jobs 1, A/B twice: criterion met at 27 and 29 s against 55 and 47 s,
+  upper 21.58 against 21.88). The lower bound is
   the product lattice's (`symbolic/lattice.py`, the certificate's `lattice` block, obligation
   `subsolution-lattice`): RockSample's beliefs are products of the rocks' marginals, and the
   lattice interpolates one rock at a time between the levels {0, 1/2, 1} ([5,7], [7,8]) or
   {0, 1/20, 1/2, 19/20, 1} ([4,4], [5,5]: the finer set when the whole lattice has ≤ 400 000
   points) over every lattice belief reachable from the start, valued by float value
   iteration and then made exact on integers. The lattice's cost, idle machine: [5,7] 109 350
-  points in ~20 s, [7,8] 642 978 points in ~150 s and 6.5 GB. Before (sessions 7–8, the
+  points in ~20 s, [7,8] 642 978 points in ~120–150 s and 4.7 GB (session 11: the exact
+  check multiplies its Python integers 2^21 terms at a time; 6.6 GB before, the same
+  values). When the finer levels would not fit the time, the coarse ones are tried
+  ([5,5] at 50 s: 12 150 points, 17.24, where it used to skip the lattice: 15.36). Before (sessions 7–8, the
   sawtooth alone at 600 s): [5,5] 17.51, [5,7] 18.13, [7,8] 23.99; a sawtooth point helps
   only beliefs whose marginals all nearly match its own, and [5,7]'s grew about 0.2 per
   doubling of search (a 54-minute session-6 run reached 17.78). Certificates of CLI runs
   (`solve --cert`, then `check`, session 10), all VERIFIED: [5,5] [18.443, 19.134] 18.7 MB,
   solve 37 s, check 90 s, 0.5 GB; [5,7] (jobs 2) [20.572, 22.332] 19.6 MB, 63 s, 75 s,
-  0.56 GB; [7,8] [28.713, 31.573] 115 MB, 195 s (6.7 GB), 564 s, 2.0 GB. The check is slower
-  than the solve here: the checker recomputes every lattice point's belief updates one by
-  one, the solver batches them per base.
+  0.56 GB; [7,8] [28.713, 31.573] 115 MB, 195 s (6.7 GB), 564 s, 2.0 GB. The check was
+  slower than the solve then: the checker recomputed every lattice point's belief updates
+  one by one. Since session 11 it batches too (`checker/bounds.py` `_lat_batch`: all points
+  of a base and one action at once, exactly, where the action's transitions factorise over
+  the rocks; per point otherwise), CPU s of `check`, loaded machine, old against new:
+  [5,7] 85.8 → 11.0 s (medians of 2, 558 → 261 MB), a five-level [5,5] (156 250 points)
+  125.5 → 8.3 s, [7,8]'s 115 MB certificate 695 → 51 s (1.96 → 1.08 GB).
   Session 5's CLI run of [5,5] with `--cert` gave [17.3962, 19.1336]; its 131 MB certificate
   checked VERIFIED in 100 s with 8.1 GB of memory, before the checker kept its caches per
   point and support (4× less memory on the 12 and 25 MB certificates measured since).
