@@ -173,6 +173,19 @@ lower points, both cores busy); the RockSample rows in session 11 (below); the s
   the same controller), so the 120 000-pair stage (`ANCHOR_LONG` = 100 s of hard share) fits
   the time: 31.03 → 29.20 at 600 s. The upper check re-uses the chain rows of unchanged
   nodes (`bottom.PairCache`): ~1.7× faster, 13 s at 6 000 nodes.
+- Can noisy Hallway2 reach 10 %? (session 11, measured, not built; details above `class
+  _Lower` in `symbolic/bounds.py`.) An 1800 s run (jobs 1, loaded machine: 660 CPU s) ends
+  at [19.27, 29.22] (51.7 %): the lower bound gains ~0.3–0.4 per doubling of time, the upper
+  stays at the anchor controller's 29.3. On the 2 679 points of a 240 s search, point-backup
+  sweeps lift the float root 18.00 → 18.15 (single-point sawtooth, 4 sweeps), → 19.00 with
+  FIB on the residual (λ_j·v_j + min_a α_a·(b − λ_j·b_j)), → 18.94 with the LP hull (2
+  sweeps, ~540 CPU s each). A relaxation does more: Hallway2's observation rows depend only
+  on a clean observation of the next state (15 distinct rows, the same for every action), so
+  a noisy agent is a garbled clean one and optCost_noisy ≥ optCost_clean; the clean model
+  (`observations=most-likely`, file start) is certified [22.69, 25.90] (checked VERIFIED),
+  so by that argument (not in a certificate) the noisy optimum is ≥ 22.69. Even that lower
+  bound leaves 28 % against the upper 29.2: 10 % needs an upper bound ≤ ~25.5, and the best
+  simulated policy averages 27.5 ± 1.1.
 - RockSample (session 11, one row each at 426e34d, load average 0.4–2.9 at their start):
   **all four meet 10 %**, each stopping at the criterion: [4,4] [15.0, 15.0000016] in 4.7 s,
   [5,5] [18.443, 19.134] 3.74 % at 35 s, [5,7] [20.572, 21.538] 4.69 % at 32 s, [7,8]
