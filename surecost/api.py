@@ -199,7 +199,20 @@ class SolveResult:
             "winning_supports": len(win.win) if win is not None else 0,
             "beliefs": self.history[-1].beliefs if self.history else 0,
             "history": [s.as_dict() for s in self.history],
+            "evidence": self.evidence(),
         }
+
+    def evidence(self) -> dict | None:
+        """What backs the bounds of ``--method bounds`` (None for ``paper``): sawtooth
+        points, whether a FIB block is there, product-lattice points, controller nodes."""
+        sub, fsc = getattr(self, "subsolution", None), getattr(self, "fsc", None)
+        if self.method != "bounds":
+            return None
+        lat = getattr(sub, "lattice", None)
+        return {"points": len(sub.points) if sub is not None else 0,
+                "fib": bool(sub is not None and sub.fib),
+                "lattice_points": len(lat.points) if lat is not None else 0,
+                "controller_nodes": len(fsc.actions) if fsc is not None else 0}
 
 
 def _eps(epsilon) -> Fraction:

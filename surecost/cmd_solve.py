@@ -163,10 +163,12 @@ def _bounds_table(res) -> str:
                      str(st.nodes), f"{st.seconds:.3f}"))
     widths = [max(len(r[i]) for r in rows) for i in range(len(rows[0]))]
     lines = ["  ".join(c.rjust(w) for c, w in zip(r, widths)) for r in rows]
-    sub, fsc = getattr(res, "subsolution", None), getattr(res, "fsc", None)
-    lines.append(f"evidence: {len(sub.points) if sub else 0} sub-solution points"
-                 f"{' + FIB' if sub is not None and sub.fib else ''}, "
-                 f"{len(fsc.actions) if fsc else 0} controller nodes; "
+    ev = res.evidence()
+    lat = ev["lattice_points"]
+    lines.append(f"evidence: {ev['points']} sub-solution points"
+                 f"{' + FIB' if ev['fib'] else ''}"
+                 f"{f' + {lat} lattice points' if lat else ''}, "
+                 f"{ev['controller_nodes']} controller nodes; "
                  f"almost-sure analysis {res.seconds_win:.4f}s")
     return "\n".join(lines)
 

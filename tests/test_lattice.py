@@ -407,3 +407,18 @@ def test_no_lower_trials_while_the_lattice_is_above_the_sawtooth(monkeypatch):
     monkeypatch.setattr(B, "LATTICE", False)
     res = B.bounds(problem, win, Fraction(1, 10**9), time_limit=8)
     assert res.stats["search_cpu"]["lower_trials"] > 0, res.stats["search_cpu"]
+
+
+def test_the_evidence_names_the_lattice_in_json_and_verbose_output():
+    problem, win, _ = setup(tiny_rocks())
+    res = api.solve(problem, None, epsilon=Fraction(1, 1000), method="bounds", time_limit=20)
+    ev = res.to_json()["evidence"]
+    assert ev["lattice_points"] == len(res.subsolution.lattice.points) > 0, ev
+    # (tiny_rocks' upper bound may come from the exact closure: no controller then)
+    assert ev["controller_nodes"] == (len(res.fsc.actions) if res.fsc else 0)
+    assert ev["fib"] == bool(res.subsolution.fib)
+    from surecost.cmd_solve import _bounds_table
+
+    assert f"+ {ev['lattice_points']} lattice points" in _bounds_table(res)
+    paper = api.solve(problem, None, epsilon=Fraction(1, 10), method="paper", max_k=3)
+    assert paper.to_json()["evidence"] is None
