@@ -184,7 +184,9 @@ class _Progress(ProgressLine):
         if not self.enabled:
             return
         if getattr(st, "stage", ""):  # a stage of --method bounds with its own message
-            msg = f"{st.stage}; certified lower={st.lower:.8g} {st.seconds:.2f}s"
+            got = "".join(f" {n}={x:.8g}" for n, x in (("lower", st.lower), ("upper", st.upper))
+                          if 0 < x < float("inf"))
+            msg = f"{st.stage};{' certified' + got if got else ''} {st.seconds:.2f}s"
         elif hasattr(st, "gap"):  # --method bounds (symbolic/bounds.py)
             rel = st.gap / st.lower if st.lower > 0 else float("inf")
             msg = (f"trials={st.k} lower={st.lower:.8g} upper={st.upper:.8g} "

@@ -2530,13 +2530,22 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     deadline = None if time_limit is None else start + time_limit
     history: list = []
     stats: dict = {}
+
+    def stage(msg: str, lo=0.0, hi=math.inf) -> None:
+        """A stage's progress message with the certified bounds so far (no new bounds)."""
+        if progress is not None:
+            progress(BoundsStep(0, float(lo), float(hi), time.monotonic() - start,
+                                certified=True, stage=msg))
+
     m = _Model(problem, win)
     good = _winning_states(win, problem.target)
+    stage("corners: the fully observable values")
     fv = _float_corners(problem, good, 5.0 if deadline is None else
                         max(0.1, min(5.0, 0.1 * (deadline - time.monotonic()))))
     corners, _h = exact_corners(problem, win, fv)
     stats["t_corners"] = round(time.monotonic() - start, 3)
     fv = np.array([float(corners.get(s, 0)) for s in range(problem.n_states)])
+    stage("lower: the fast informed bound")
     fib = _fib(problem, win, m, fv, corners, 5.0 if deadline is None else max(
         0.1, min(5.0, 0.1 * (deadline - time.monotonic())))) if FIB else None
     stats["t_fib"] = round(time.monotonic() - start, 3)
@@ -2562,14 +2571,9 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
 
         ldl = None if deadline is None else time.monotonic() + LATTICE_SHARE * max(
             0.0, deadline - time.monotonic())
-        def stage(msg: str) -> None:
-            if progress is not None:
-                hi = float(best_upper) if best_upper != math.inf else math.inf
-                progress(BoundsStep(0, float(best_lower), hi, time.monotonic() - start,
-                                    certified=True, stage=msg))
-
         try:
-            lattice, lst = lattice_bound(problem, win, corners, ldl, progress=stage)
+            lattice, lst = lattice_bound(problem, win, corners, ldl, progress=lambda msg:
+                                         stage(msg, best_lower, best_upper))
             stats["lattice"] = lst
         except KeyboardInterrupt:
             reason = "interrupted"  # (the corner bound stands; nothing else is searched)
@@ -2669,6 +2673,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     # against the anchors' ~17 and took 15 s of a 50 s limit before the search could start)
     def kind_of(kind: str, share: float) -> bool:
         """Build the class or support controller within ``share`` seconds; True if it came."""
+        stage(f"upper: the {kind} controller", best_lower, best_upper)
         t_sup = time.monotonic()
         sdead = None if deadline is None else t_sup + share
         try:
@@ -2693,6 +2698,9 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
     anchored = False
     if kind_of("class", min(0.2 * left(), max(0.05 * left(), 5.0))) and ANCHOR:
         now = time.monotonic()
+        stage("upper: the belief-anchor controller"
+              + ("" if deadline is None else f" (at most {0.4 * left():.0f} s)"),
+              best_lower, best_upper)
         _anchor_bottom(m, bottom, fv, search.roots, stats,
                        None if deadline is None else now + 0.2 * left(),
                        None if deadline is None else now + 0.4 * left())

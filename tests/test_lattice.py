@@ -347,8 +347,11 @@ def test_the_lattice_reports_its_progress(monkeypatch):
     # through the solve and the CLI's progress line: the stage's message and the certified
     # lower bound so far (the corners' or FIB's)
     steps = []
-    B.bounds(problem, win, Fraction(1, 100), time_limit=20, progress=steps.append)
-    staged = [s for s in steps if s.stage]
+    res = B.bounds(problem, win, Fraction(1, 100), time_limit=20, progress=steps.append)
+    assert not any(h.stage for h in res.history)  # messages only, not bounds
+    assert [s.stage for s in steps if s.stage][:2] == [
+        "corners: the fully observable values", "lower: the fast informed bound"]
+    staged = [s for s in steps if s.stage.startswith("lattice: ")]
     assert staged and all(s.certified and s.k == 0 for s in staged)
     from surecost.cmd_solve import _Progress
 
