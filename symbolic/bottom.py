@@ -891,7 +891,10 @@ INCREMENTAL = True  # certify_fsc with a PairCache re-uses the rows of unchanged
 # bounds() outside the checks: 3.15 GB); the anchor stage peaks at 0.93 GB, the FIB at
 # 0.14 GB. The expansion's per-entry temporaries (``_Stepper``/``_expand``: int64 owner,
 # column, index and data arrays per action; then the int64 concatenations and the
-# stable argsort of the merge) are the candidates; not reduced yet.
+# stable argsort of the merge) are the candidates; not reduced yet. Session 11: merging
+# the two sorted runs by insertion positions (no concatenations, permutation or permuted
+# copies; the same arrays) did not lower the peak of a 300 s noisy Hallway2 solve (max RSS
+# 4.46 GB without, 4.51 GB with, run side by side), so it was not kept.
 
 
 def _node_sig(nodes: list) -> list:
