@@ -1262,6 +1262,11 @@ class _Search:
 
     lo_floor = 0.0  # a certified lower bound from elsewhere (the product lattice's)
 
+    def floor_dominates(self) -> bool:
+        """The bound from elsewhere (``lo_floor``, the lattice's) is above the sawtooth's
+        at the roots: lower points cannot move the reported lower bound now."""
+        return self.lo_floor > sum(p * self.L(b) for p, b in self.roots)
+
     def bounds(self) -> tuple[float, float]:
         lo = max(self.lo_floor, sum(p * self.L(b) for p, b in self.roots))
         hi = sum(p * self.U(b) for p, b in self.roots)
@@ -1666,7 +1671,7 @@ class _Search:
             # the roots, lower trials cannot move the reported bound: the time they would
             # take goes to the upper side, as with upper_only (RockSample: every certified
             # lower bound of session 10 was the lattice's, with 0 sawtooth points)
-            dom = self.lo_floor > sum(p * self.L(b) for p, b in self.roots)
+            dom = self.floor_dominates()
             work = 2.0 if self.upper_only or dom else self.UPPER_WORK * self.upper_work_share()
             while self.t_up < work * self.t_hsvi and time.monotonic() <= deadline:
                 c0 = time.process_time()
@@ -2791,7 +2796,7 @@ def bounds(problem, win, epsilon: Fraction, mode: str = "mult", time_limit: floa
         certify(time.monotonic() + 0.5 * left(), deadline, left() > 2.0)
     stats["t_first_trial"] = round(time.monotonic() - start, 3)
     pool = None
-    if jobs > 1 and search.lo_floor > sum(p * search.L(b) for p, b in search.roots):
+    if jobs > 1 and search.floor_dominates():
         # the workers search lower points only, and the lattice's bound is above the
         # sawtooth's: their points would not move the bound but cost lower checks
         stats["workers"] = "not started: the lattice's lower bound is above the sawtooth's"
